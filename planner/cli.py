@@ -1,0 +1,191 @@
+"""The ``prepush`` command: check, plan, bench, verify, serve."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from planner.scenario import ScenarioError, load_scenario
+
+
+class CliError(Exception):
+    """A user error: printed as one message, exit status 2."""
+
+
+def _finite_triple(values: list[float], what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise CliError(f"{what}: every value must be a finite number, got {values}")
+    return arr
+
+
+def _load(path: str):
+    try:
+        return load_scenario(path)
+    except FileNotFoundError as exc:
+        raise CliError(str(exc)) from None
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from planner.stable_push import StablePushModel
+
+    scenario = _load(args.scenario)
+    q = _finite_triple(args.pose, "--pose")
+    dq = _finite_triple(args.motion, "--motion")
+    result = StablePushModel(scenario).check(q, dq).to_dict()
+    print(json.dumps(result, indent=2 if args.pretty else None))
+    return 0
+
+
+def _progress_bar(time_limit: float):
+    """A one-line progress bar on stderr driven by planner progress reports."""
+    width = 30
+
+    def show(p) -> None:
+        if not sys.stderr.isatty() and not p.done:
+            return
+        frac = 1.0 if p.done else min(p.elapsed / time_limit, 1.0)
+        bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
+        best = "-" if p.best_switch_overs is None else f"{p.best_switch_overs} switch-overs"
+        end = "\n" if p.done else "\r"
+        sys.stderr.write(f"\r[{bar}] {p.elapsed:6.2f}s  {p.nodes:6d} nodes  best: {best}   {end}")
+        sys.stderr.flush()
+
+    return show
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from planner.planning import plan_regrasp
+
+    scenario = _load(args.scenario)
+    changes: dict = {}
+    if args.goal is not None:
+        changes["goal"] = list(_finite_triple(args.goal, "--goal"))
+    planner_changes = {}
+    if args.seed is not None:
+        planner_changes["seed"] = args.seed
+    if args.time_limit is not None:
+        planner_changes["time_limit"] = args.time_limit
+    if args.margin is not None:
+        planner_changes["margin"] = args.margin
+    if args.max_switch_overs is not None:
+        planner_changes["max_switch_overs"] = args.max_switch_overs
+    if planner_changes:
+        changes["planner"] = planner_changes
+    if changes:
+        try:
+            scenario = scenario.with_changes(**changes)
+        except Exception as exc:  # pydantic's error names the field
+            raise CliError(f"invalid option: {exc}") from None
+    limit = scenario.spec.planner.time_limit
+    plan = plan_regrasp(scenario, on_progress=None if args.quiet else _progress_bar(limit))
+    if args.out:
+        plan.save(args.out)
+    if args.json:
+        print(plan.model_dump_json(indent=1))
+    else:
+        print(plan.summary())
+        if plan.found:
+            for k, push in enumerate(plan.pushes):
+                a, b = push.poses[0], push.poses[-1]
+                print(
+                    f"  push {k + 1}: {push.pusher:>14s}  {push.steps:3d} steps  "
+                    f"({a[0] * 1e3:6.2f}, {a[1] * 1e3:6.2f} mm, {math.degrees(a[2]):6.1f} deg) -> "
+                    f"({b[0] * 1e3:6.2f}, {b[1] * 1e3:6.2f} mm, {math.degrees(b[2]):6.1f} deg)"
+                )
+        if args.out:
+            print(f"plan written to {args.out}")
+    return 0 if plan.found else 1
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from planner.bench import run_bench
+
+    return run_bench(args)
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from planner.replay import verify_main
+
+    return verify_main(args)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    try:
+        from server.main import serve
+    except ImportError as exc:  # planner works without the server's dependencies
+        raise CliError(f"the server needs its dependencies installed: {exc}") from None
+    return serve(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="prepush", description="Stable prehensile pushing: check, plan, replay, serve."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("check", help="is one small motion a stable push? (JSON answer)")
+    p.add_argument("scenario", help="scenario JSON file or built-in name")
+    p.add_argument("--pose", nargs=3, type=float, metavar=("X", "Z", "THETA"), required=True)
+    p.add_argument("--motion", nargs=3, type=float, metavar=("DX", "DZ", "DTHETA"), required=True)
+    p.add_argument("--pretty", action="store_true", help="indent the JSON")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("plan", help="plan a pushing strategy from start to goal")
+    p.add_argument("scenario", help="scenario JSON file or built-in name")
+    p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Z", "THETA"))
+    p.add_argument("--seed", type=int)
+    p.add_argument("--time-limit", type=float, metavar="S")
+    p.add_argument("--margin", type=float, help="friction fraction each step must spare")
+    p.add_argument("--max-switch-overs", type=int)
+    p.add_argument("--out", metavar="PLAN.json")
+    p.add_argument("--json", action="store_true", help="print the plan as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("bench", help="plan the paper's Table II regrasps N times each")
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--verify", action="store_true", help="replay every plan in MuJoCo")
+    p.add_argument("--only", nargs="*", help="built-in scenario names to run")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("verify", help="replay a plan in MuJoCo and compare")
+    p.add_argument("plan", help="PLAN.json written by prepush plan --out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser("serve", help="REST API and live 3D scene")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--db", help="SQLite job store path")
+    p.add_argument("--scenario", help="scenario shown first in the scene")
+    p.add_argument("--no-scene", action="store_true", help="API only")
+    p.set_defaults(func=cmd_serve)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CliError as exc:
+        print(f"prepush {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["Path", "main"]

@@ -1,0 +1,158 @@
+"""Planar geometry in the grasp (XZ) plane.
+
+Conventions (DESIGN.md §1): points are ``(x, z)``; a pose ``q = (x, z, theta)`` takes
+object-frame points to the gripper frame with ``R(theta) = [[cos, sin], [-sin, cos]]``
+(a right-handed rotation about +Y) followed by the translation ``(x, z)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+def rotation(theta: float) -> Array:
+    """(2, 2) matrix taking object-frame (x, z) to gripper-frame (x, z)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, s], [-s, c]])
+
+
+def to_gripper(q: Array, points: Array) -> Array:
+    """Object-frame points (N, 2) to gripper-frame points (N, 2) at pose q = (x, z, theta)."""
+    return points @ rotation(q[2]).T + q[:2]
+
+
+def to_object(q: Array, points: Array) -> Array:
+    """Gripper-frame points (N, 2) to object-frame points (N, 2) at pose q."""
+    return (points - q[:2]) @ rotation(q[2])
+
+
+def cross2(a: Array, b: Array) -> Array:
+    """Y component of r x f for planar r = (rx, rz), f = (fx, fz): rz*fx - rx*fz."""
+    return a[..., 1] * b[..., 0] - a[..., 0] * b[..., 1]
+
+
+def signed_area(profile: Array) -> float:
+    """Shoelace area in the (x, z) plane; positive when the vertices run counter-clockwise
+    seen with X to the right and Z up."""
+    x, z = profile[:, 0], profile[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(z, -1) - np.roll(x, -1) * z))
+
+
+def counter_clockwise(profile: Array) -> Array:
+    """The same polygon with counter-clockwise vertex order (interior on the left of edges)."""
+    return profile if signed_area(profile) > 0 else profile[::-1].copy()
+
+
+def centroid(profile: Array) -> Array:
+    """Area centroid (2,) of a simple polygon."""
+    p = counter_clockwise(profile)
+    x, z = p[:, 0], p[:, 1]
+    xn, zn = np.roll(x, -1), np.roll(z, -1)
+    c = x * zn - xn * z
+    a = 0.5 * c.sum()
+    return np.array([((x + xn) * c).sum(), ((z + zn) * c).sum()]) / (6.0 * a)
+
+
+def polar_moment(profile: Array, about: Array) -> float:
+    """Second moment of area about the Y axis through ``about``: integral of r^2 dA."""
+    p = counter_clockwise(profile) - about
+    x, z = p[:, 0], p[:, 1]
+    xn, zn = np.roll(x, -1), np.roll(z, -1)
+    c = x * zn - xn * z
+    ixx = (c * (z * z + z * zn + zn * zn)).sum() / 12.0
+    izz = (c * (x * x + x * xn + xn * xn)).sum() / 12.0
+    return float(ixx + izz)
+
+
+def _segments_cross(p1: Array, p2: Array, p3: Array, p4: Array) -> bool:
+    """True when the open segments p1p2 and p3p4 properly intersect or touch."""
+
+    def orient(a: Array, b: Array, c: Array) -> float:
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    d1, d2 = orient(p3, p4, p1), orient(p3, p4, p2)
+    d3, d4 = orient(p1, p2, p3), orient(p1, p2, p4)
+    if ((d1 > 0 > d2) or (d1 < 0 < d2)) and ((d3 > 0 > d4) or (d3 < 0 < d4)):
+        return True
+
+    def on_segment(a: Array, b: Array, c: Array, d: float) -> bool:
+        return (
+            abs(d) < 1e-15
+            and min(a[0], b[0]) <= c[0] <= max(a[0], b[0])
+            and min(a[1], b[1]) <= c[1] <= max(a[1], b[1])
+        )
+
+    return (
+        on_segment(p3, p4, p1, d1)
+        or on_segment(p3, p4, p2, d2)
+        or on_segment(p1, p2, p3, d3)
+        or on_segment(p1, p2, p4, d4)
+    )
+
+
+def is_simple(profile: Array) -> bool:
+    """True when no two non-adjacent edges of the closed polygon meet."""
+    n = len(profile)
+    if n < 3 or abs(signed_area(profile)) < 1e-15:
+        return False
+    for i in range(n):
+        a, b = profile[i], profile[(i + 1) % n]
+        for j in range(i + 1, n):
+            if j == i or (j + 1) % n == i or j == (i + 1) % n:
+                continue
+            if _segments_cross(a, b, profile[j], profile[(j + 1) % n]):
+                return False
+    return True
+
+
+def points_in_polygon(points: Array, profile: Array) -> NDArray[np.bool_]:
+    """Even-odd rule membership of points (..., 2) in the polygon (N, 2)."""
+    x, z = points[..., 0:1], points[..., 1:2]
+    ax, az = profile[:, 0], profile[:, 1]
+    bx, bz = np.roll(ax, -1), np.roll(az, -1)
+    straddle = (az > z) != (bz > z)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = ax + (z - az) * (bx - ax) / (bz - az)
+    return (np.count_nonzero(straddle & (x < x_cross), axis=-1) % 2) == 1
+
+
+def distance_to_boundary(points: Array, profile: Array) -> Array:
+    """Euclidean distance (...,) from points (..., 2) to the polygon's boundary."""
+    a = profile
+    b = np.roll(profile, -1, axis=0)
+    e = b - a
+    p = points[..., None, :] - a
+    t = np.clip((p * e).sum(-1) / (e * e).sum(-1), 0.0, 1.0)
+    d = p - t[..., None] * e
+    return np.sqrt((d * d).sum(-1)).min(-1)
+
+
+def edge_of(profile: Array, p: Array, q: Array | None = None, tol: float = 1e-9) -> int | None:
+    """Index i of the edge (profile[i], profile[i+1]) that contains point p (and q, if given),
+    or None. The tolerance is a distance in metres."""
+    n = len(profile)
+    for i in range(n):
+        a, b = profile[i], profile[(i + 1) % n]
+        e = b - a
+        length = float(np.hypot(*e))
+        u = e / length
+
+        def on_edge(r: Array, a: Array = a, u: Array = u, length: float = length) -> bool:
+            s = float(np.dot(r - a, u))
+            off = abs(float(cross2(u, r - a)))
+            return off <= tol and -tol <= s <= length + tol
+
+        if on_edge(p) and (q is None or on_edge(q)):
+            return i
+    return None
+
+
+def inward_normal(profile_ccw: Array, edge: int) -> tuple[Array, Array]:
+    """Unit tangent (along the edge) and inward normal of edge ``edge`` of a CCW polygon."""
+    a = profile_ccw[edge]
+    b = profile_ccw[(edge + 1) % len(profile_ccw)]
+    t = (b - a) / np.hypot(*(b - a))
+    return t, np.array([-t[1], t[0]])

@@ -1,0 +1,146 @@
+"""A plan is data: the pushes, their poses, and how the planner got there.
+
+A :class:`Plan` writes and reads as JSON and carries its scenario, so a plan file alone is
+enough to replay (``prepush verify``) or re-check (:func:`recheck`) it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from planner.scenario import Pose, Scenario, ScenarioSpec
+from planner.stable_push import StablePushModel
+
+PLAN_VERSION = 1
+
+
+class Push(BaseModel):
+    """One stable push: a single pusher sticks while the object follows ``poses``."""
+
+    model_config = ConfigDict(frozen=True)
+
+    pusher: str
+    poses: list[Pose] = Field(description="Object poses (x, z, theta) from start to end.")
+    pusher_path: list[list[tuple[float, float]]] = Field(
+        description="Per pose, the pusher's contact points in the gripper frame, m."
+    )
+    sticking_points: list[int] = Field(
+        description="Per step (len(poses) - 1), how many finger points stick."
+    )
+
+    @property
+    def steps(self) -> int:
+        return len(self.poses) - 1
+
+
+class HistoryPoint(BaseModel):
+    model_config = ConfigDict(frozen=True)
+
+    time_s: float
+    iteration: int
+    cost: float
+    switch_overs: int
+    nodes: int
+
+
+class Plan(BaseModel):
+    """A pushing strategy for a scenario, or the record that none was found."""
+
+    model_config = ConfigDict(frozen=True)
+
+    version: int = PLAN_VERSION
+    scenario: ScenarioSpec
+    start: Pose
+    goal: Pose
+    found: bool
+    reason: str = Field("", description="Why planning stopped (goal reached, budget, ...).")
+    pushes: list[Push] = []
+    switch_overs: int = 0
+    cost: float | None = None
+    planning_time_s: float = 0.0
+    iterations: int = 0
+    tree_size: int = 0
+    seed: int = 0
+    margin: float = 0.0
+    final_pose: Pose | None = None
+    final_error: dict[str, float] | None = None
+    history: list[HistoryPoint] = []
+
+    def poses(self) -> np.ndarray:
+        """(N, 3) all object poses of the plan in order, without repeats at switch-overs."""
+        out: list[Pose] = []
+        for push in self.pushes:
+            out.extend(push.poses if not out else push.poses[1:])
+        return np.asarray(out if out else [self.start], dtype=float)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.model_dump_json(indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Plan:
+        return cls.model_validate_json(Path(path).read_text())
+
+    def summary(self) -> str:
+        if not self.found:
+            return (
+                f"no plan found ({self.reason}) after {self.planning_time_s:.3f} s, "
+                f"{self.iterations} iterations, {self.tree_size} nodes"
+            )
+        err = self.final_error or {}
+        return (
+            f"{len(self.pushes)} pushes, {self.switch_overs} switch-overs "
+            f"({' -> '.join(p.pusher for p in self.pushes)}), "
+            f"{self.planning_time_s * 1e3:.1f} ms, {self.iterations} iterations, "
+            f"{self.tree_size} nodes; final error {err.get('position_m', 0) * 1e3:.3f} mm, "
+            f"{math.degrees(err.get('angle_rad', 0)):.3f} deg"
+        )
+
+
+def pose_error(a, b) -> dict[str, float]:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    dtheta = (a[2] - b[2] + math.pi) % (2 * math.pi) - math.pi
+    return {"position_m": float(np.hypot(*(a[:2] - b[:2]))), "angle_rad": float(abs(dtheta))}
+
+
+@dataclass(frozen=True)
+class StepCheck:
+    push: int
+    step: int
+    pusher: str
+    stable: bool
+    grasp_kept: bool
+    margin: float
+
+
+def recheck(plan: Plan, margin: float | None = None) -> list[StepCheck]:
+    """Re-check every step of a plan with the mechanics, independently of the planner:
+    is each step a stable push by its pusher, and does it keep the grasp?
+
+    ``margin`` (friction fraction) defaults to the one the plan was made with.
+    """
+    scenario = Scenario(plan.scenario)
+    model = StablePushModel(scenario, margin=plan.margin if margin is None else margin)
+    index = {name: i for i, name in enumerate(model.names)}
+    out = []
+    for k, push in enumerate(plan.pushes):
+        poses = np.asarray(push.poses, dtype=float)
+        for j in range(len(poses) - 1):
+            q, dq = poses[j], poses[j + 1] - poses[j]
+            i = index[push.pusher]
+            stable = bool(model.feasible_pushers(q, dq)[0, i])
+            out.append(
+                StepCheck(
+                    push=k,
+                    step=j,
+                    pusher=push.pusher,
+                    stable=stable,
+                    grasp_kept=scenario.grasp_maintained(poses[j + 1]),
+                    margin=float("nan"),
+                )
+            )
+    return out

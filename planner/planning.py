@@ -1,0 +1,170 @@
+"""``plan_regrasp``: the mechanics and the T-RRT* core composed into a :class:`Plan`."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from planner import geometry
+from planner.geometry import Array
+from planner.plan import HistoryPoint, Plan, Push, pose_error
+from planner.scenario import Scenario
+from planner.stable_push import StablePushModel
+from planner.trrt import Progress, TRRTResult, TRRTSettings, TRRTStar
+
+
+def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
+    """Where the object origin may go: the finger centre never farther from it than the
+    profile reaches; theta within half a turn beyond the start-goal interval."""
+    spec = scenario.spec
+    f = np.asarray(spec.fingers.center, dtype=float)
+    reach = float(np.linalg.norm(scenario.profile, axis=1).max())
+    if spec.planner.workspace is not None:
+        (x0, z0), (x1, z1) = spec.planner.workspace
+        lo_xz, hi_xz = np.array([x0, z0]), np.array([x1, z1])
+    else:
+        lo_xz, hi_xz = f - reach, f + reach
+    t0, t1 = sorted((scenario.start[2], scenario.goal[2]))
+    return (np.array([*lo_xz, t0 - math.pi / 2]), np.array([*hi_xz, t1 + math.pi / 2]))
+
+
+def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Array], Array]:
+    """(B, 3) poses -> (B,) bool: the whole finger disc on the profile, origin in bounds."""
+    profile = scenario.profile
+    f = np.asarray(scenario.spec.fingers.center, dtype=float)
+    radius = scenario.spec.fingers.radius
+
+    def valid(q: Array) -> Array:
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        dx, dz = f[0] - q[:, 0], f[1] - q[:, 1]
+        centre = np.stack([c * dx - s * dz, s * dx + c * dz], axis=1)  # R^T (f - o)
+        inside = geometry.points_in_polygon(centre, profile)
+        clear = geometry.distance_to_boundary(centre, profile) >= radius
+        in_bounds = np.all((q[:, :2] >= low[:2]) & (q[:, :2] <= high[:2]), axis=1)
+        return inside & clear & in_bounds
+
+    return valid
+
+
+def trrt_settings(scenario: Scenario, **overrides) -> TRRTSettings:
+    p = scenario.spec.planner
+    low, high = default_bounds(scenario)
+    values = dict(
+        step=p.step,
+        rho=scenario.rho,
+        goal_position_tolerance=p.goal_tolerance.position,
+        goal_angle_tolerance=p.goal_tolerance.angle,
+        goal_bias=p.goal_bias,
+        max_switch_overs=p.max_switch_overs,
+        time_limit=p.time_limit,
+        max_iterations=p.max_iterations,
+        max_nodes=p.max_nodes,
+        seed=p.seed,
+        switch_cost=p.switch_cost,
+        keep_cost=p.keep_cost,
+        near_radius=p.near_radius,
+        temperature=p.temperature,
+        temperature_rate=p.temperature_rate,
+        max_fails=p.max_fails,
+        bounds_low=tuple(low),
+        bounds_high=tuple(high),
+    )
+    values.update(overrides)
+    return TRRTSettings(**values)
+
+
+def plan_regrasp(
+    scenario: Scenario,
+    on_progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    model: StablePushModel | None = None,
+    **overrides,
+) -> Plan:
+    """Plan stable pushes from the scenario's start to its goal.
+
+    ``overrides`` replace :class:`TRRTSettings` fields (``seed``, ``time_limit``, ...);
+    ``on_progress`` receives :class:`Progress` reports; ``should_stop`` cancels.
+    """
+    t0 = time.perf_counter()
+    margin = scenario.spec.planner.margin
+    if model is None or model.margin != margin:
+        model = StablePushModel(scenario, margin=margin)
+    settings = trrt_settings(scenario, **overrides)
+    low, high = np.asarray(settings.bounds_low), np.asarray(settings.bounds_high)
+    planner = TRRTStar(
+        motion_valid=model.feasible_pushers,
+        state_valid=grasp_validator(scenario, low, high),
+        labels=len(model.pushers),
+        settings=settings,
+    )
+    result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
+    return to_plan(scenario, model, result, settings, time.perf_counter() - t0)
+
+
+def to_plan(
+    scenario: Scenario,
+    model: StablePushModel,
+    result: TRRTResult,
+    settings: TRRTSettings,
+    elapsed: float,
+) -> Plan:
+    history = [
+        HistoryPoint(time_s=t, iteration=i, cost=c, switch_overs=sw, nodes=n)
+        for t, i, c, sw, n in result.history
+    ]
+    common = dict(
+        scenario=scenario.spec,
+        start=tuple(scenario.start),
+        goal=tuple(scenario.goal),
+        reason=result.reason,
+        planning_time_s=elapsed,
+        iterations=result.iterations,
+        tree_size=result.tree.size,
+        seed=settings.seed,
+        margin=model.margin,
+        history=history,
+    )
+    if not result.found:
+        return Plan(found=False, **common)
+    tree = result.tree
+    path = result.path
+    pushes: list[Push] = []
+    # Split the path where the label changes: each run is one push by one pusher.
+    run: list[int] = [path[0]]
+    label = int(tree.label[path[1]]) if len(path) > 1 else -1
+    for node in path[1:]:
+        lab = int(tree.label[node])
+        if lab != label:
+            pushes.append(_push(scenario, model, tree.q[run], label))
+            run = [run[-1]]
+            label = lab
+        run.append(node)
+    if len(run) > 1:
+        pushes.append(_push(scenario, model, tree.q[run], label))
+    final = tree.q[path[-1]]
+    return Plan(
+        found=True,
+        pushes=pushes,
+        switch_overs=max(0, len(pushes) - 1),
+        cost=float(tree.cost[path[-1]]),
+        final_pose=tuple(float(v) for v in final),
+        final_error=pose_error(final, scenario.goal),
+        **common,
+    )
+
+
+def _push(scenario: Scenario, model: StablePushModel, poses: Array, label: int) -> Push:
+    pusher = model.pushers[label]
+    mw = model.motion_wrench(poses[:-1], np.diff(poses, axis=0))
+    return Push(
+        pusher=pusher.name,
+        poses=[tuple(float(v) for v in q) for q in poses],
+        pusher_path=[
+            [tuple(float(v) for v in p) for p in geometry.to_gripper(q, pusher.points)]
+            for q in poses
+        ],
+        sticking_points=[int(n) for n in mw.sticking.sum(axis=1)],
+    )
