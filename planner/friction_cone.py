@@ -7,10 +7,11 @@ normalised; ``rho`` is the scenario's length scale.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cdd
 import numpy as np
+from scipy.optimize import nnls
 
 from planner.contacts import PusherContacts
 from planner.geometry import Array, cross2
@@ -20,6 +21,8 @@ FACE_TOLERANCE = 1e-10
 # A point pusher's cone is a planar wedge: how far off its plane, relative to the face
 # tolerance, still counts as in it.
 EQUALITY_TOLERANCE = 1e3
+# Relative residual under which the NNLS feasibility problem counts as solved exactly.
+FEASIBLE_RESIDUAL = 1e-8
 
 
 def contact_wrench_map(points: Array, rho: float) -> Array:
@@ -56,12 +59,20 @@ class WrenchCone:
     ``rays`` (r, 3) generators; ``faces`` (m, 3) unit outward face normals, so that
     ``w`` is inside iff ``faces @ w <= 0``; ``equalities`` (e, 3) unit normals of the
     cone's linear span (empty when the cone is full-dimensional; a point pusher's cone is
-    a planar wedge) so that ``equalities @ w == 0`` too.
+    a planar wedge) so that ``equalities @ w == 0`` too. ``generators`` (g, 3) is the
+    irredundant subset of ``rays`` (a segment's interior points add no extreme ray: the
+    cone of a line pusher is spanned by its two end points' edges), which keeps the
+    sticking-case LP small.
     """
 
     rays: Array
     faces: Array
     equalities: Array
+    generators: Array = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.generators is None:
+            object.__setattr__(self, "generators", self.rays)
 
     def depth(self, w: Array) -> Array:
         """Signed distance (...,) of scaled wrenches w (..., 3) inside the cone: the
@@ -99,7 +110,23 @@ def generalized_friction_cone(rays: Array) -> WrenchCone:
     eqs = a[keep & is_eq]
     faces = faces / np.linalg.norm(faces, axis=1, keepdims=True) if len(faces) else faces
     eqs = eqs / np.linalg.norm(eqs, axis=1, keepdims=True) if len(eqs) else eqs
-    return WrenchCone(rays=rays, faces=faces.reshape(-1, 3), equalities=eqs.reshape(-1, 3))
+    return WrenchCone(
+        rays=rays,
+        faces=faces.reshape(-1, 3),
+        equalities=eqs.reshape(-1, 3),
+        generators=irredundant_rays(rays),
+    )
+
+
+def irredundant_rays(rays: Array) -> Array:
+    """The rays (g, 3) among ``rays`` (r, 3) that are not non-negative combinations of the
+    others (cdd's redundancy removal); a lineality direction comes back as a +- pair."""
+    mat = cdd.matrix_from_array([[0.0, *ray] for ray in rays], rep_type=cdd.RepType.GENERATOR)
+    cdd.matrix_canonicalize(mat)
+    rows = np.asarray(mat.array, dtype=float).reshape(-1, 4)[:, 1:]
+    lines = rows[sorted(mat.lin_set)]
+    out = np.concatenate([rows, -lines]) if len(lines) else rows
+    return out[np.linalg.norm(out, axis=1) > 1e-12]
 
 
 def friction_polygon(facets: int) -> Array:
@@ -118,3 +145,64 @@ def sticking_wrench_vertices(offsets: Array, limit: Array, polygon: Array, rho: 
     f = limit[:, None, None] * polygon[None]
     ty = cross2(offsets[:, None, :], f)
     return np.concatenate([f, (ty / rho)[..., None]], axis=-1)
+
+
+def support(vertices: Array, directions: Array) -> Array:
+    """Support function h_S(y) = max over s in S of y . s, for the Minkowski sum S of the
+    polygons conv(vertices[j]) (vertices (s, f, 3)), at directions (d, 3): (d,).
+    The support of a Minkowski sum is the sum of the supports."""
+    proj = np.einsum("jkc,dc->djk", vertices, directions)
+    return proj.max(axis=2).sum(axis=1)
+
+
+def meets_sticking_set(
+    required: Array, cone: WrenchCone, vertices: Array
+) -> tuple[bool, Array | None]:
+    """Paper eq. 9: is ``required - s`` in ``cone`` for some s in the Minkowski sum S of the
+    sticking points' friction polygons ``conv(vertices[j])`` (vertices (s, f, 3))?
+
+    All wrenches are scaled and in the object frame. Returns the verdict and a pusher
+    wrench in the cone that does it (None when not stable). Two cheap exact tests settle
+    most cases before the small LP:
+
+    - every polygon holds the origin, so ``required`` in the cone is enough;
+    - a face of the cone with ``f . required > h_S(f)`` separates the cone from
+      ``required - S`` (likewise an equality plane that ``required - S`` misses).
+    """
+    if cone.contains(required):
+        return True, required
+    tol = FACE_TOLERANCE * max(float(np.linalg.norm(required)), 1e-300)
+    planes = np.concatenate([cone.faces, cone.equalities, -cone.equalities])
+    if len(planes):
+        gap = planes @ required - support(vertices, planes)
+        n_f = len(cone.faces)
+        eq_tol = EQUALITY_TOLERANCE * tol
+        if np.any(gap[:n_f] > tol) or np.any(gap[n_f:] > eq_tol):
+            return False, None
+    return sticking_lp(required, cone.generators, vertices)
+
+
+def sticking_lp(required: Array, rays: Array, vertices: Array) -> tuple[bool, Array | None]:
+    """Is ``required = rays^T lam + sum_j conv(vertices[j])`` solvable with lam >= 0?
+
+    Non-negative least squares on ``rays^T lam + sum_j V_j^T alpha_j = required`` with
+    ``sum(alpha_j) + slack_j = 1`` (the polygons contain the origin, so a convex
+    combination with the origin's weight as slack spans each polygon): feasible iff the
+    residual is zero. Rows of the convexity constraints are weighted like the wrench so the
+    residual is balanced. Returns the verdict and the pusher wrench ``rays^T lam``.
+    """
+    n_s, n_f, _ = vertices.shape
+    n_r = len(rays)
+    cols = n_r + n_s * n_f + n_s
+    a = np.zeros((3 + n_s, cols))
+    a[:3, :n_r] = rays.T
+    a[:3, n_r : n_r + n_s * n_f] = vertices.reshape(-1, 3).T
+    weight = max(float(np.linalg.norm(required)), 1.0)
+    for j in range(n_s):
+        a[3 + j, n_r + j * n_f : n_r + (j + 1) * n_f] = weight
+        a[3 + j, n_r + n_s * n_f + j] = weight
+    b = np.concatenate([required, np.full(n_s, weight)])
+    x, residual = nnls(a, b, maxiter=50 * cols)
+    if residual > FEASIBLE_RESIDUAL * weight:
+        return False, None
+    return True, rays.T @ x[:n_r]

@@ -11,10 +11,10 @@ All wrenches returned are ``(fx, fz, ty)`` in the object frame about the centre 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
 
 from planner import geometry
 from planner.contacts import (
@@ -29,14 +29,14 @@ from planner.friction_cone import (
     WrenchCone,
     friction_polygon,
     generalized_friction_cone,
+    meets_sticking_set,
     point_cone_rays,
+    sticking_lp,
     sticking_wrench_vertices,
 )
 from planner.geometry import Array
 from planner.scenario import Scenario
 
-# Relative residual under which the NNLS feasibility problem counts as solved exactly.
-_FEASIBLE_RESIDUAL = 1e-9
 # Friction values searched when measuring how much friction a push needs.
 _MAX_FRICTION = 10.0
 
@@ -131,6 +131,7 @@ class StablePushModel:
             else [self.cone(p, p.friction * (1.0 - margin)) for p in self.pushers]
         )
         self._stack(self.robust_cones)
+        self._prepare_single()
 
     def cone(self, pusher: PusherContacts, friction: float) -> WrenchCone:
         return generalized_friction_cone(point_cone_rays(pusher, self.com, self.rho, friction))
@@ -147,6 +148,26 @@ class StablePushModel:
         self._eq_owner = np.concatenate(
             [np.full(len(c.equalities), i) for i, c in enumerate(cones)]
         ).astype(int)
+        # Faces then equalities: one product gives both for a single wrench.
+        self._planes = np.concatenate([self._faces, self._eqs])
+
+    def _prepare_single(self) -> None:
+        """Arrays for the one-motion fast path (:meth:`_feasible_one`).
+
+        For a twist ``(v, w)`` about the pose's origin ``o``, the material velocity at a
+        finger point p is ``u = a + w * J p`` with ``J p = (pz, -px)`` and
+        ``a = (vx - w oz, vz + w ox)``, so per point everything is a linear function of
+        the columns ``[(Jp)x, (Jp)z, |p|^2, 1]`` (n, 4) of ``_basis``: the squared speed
+        ``|u|^2 = |a|^2 + 2 w a.Jp + w^2 |p|^2``, and with per-point weights ``k`` the
+        summed friction ``sum k u`` and its torque ``sum k Jp.u`` about the gripper
+        origin. One product ``k @ _basis`` then gives the whole finger wrench.
+        """
+        p = self.fingers.points
+        self._basis = np.column_stack([p[:, 1], -p[:, 0], (p * p).sum(axis=1), np.ones(len(p))])
+        self._slide_force = self.fingers.friction * self.fingers.normal_force
+        self._tol = FACE_TOLERANCE
+        self._eq_tol = EQUALITY_TOLERANCE * FACE_TOLERANCE
+        self._n_faces = len(self._faces)
 
     # ---------------------------------------------------------------- motion wrench
 
@@ -207,40 +228,90 @@ class StablePushModel:
         self, required: Array, vertices: Array, rays: Array
     ) -> tuple[bool, Array | None]:
         """Is ``required - s`` in cone(rays) for some s in the Minkowski sum of the sticking
-        polygons? Solved as non-negative least squares:
-        ``rays @ lam + sum_j V_j @ alpha_j = required``, ``sum alpha_j + slack_j = 1``.
-        Returns the verdict and the pusher wrench (scaled) that does it."""
-        n_s, n_f, _ = vertices.shape
-        n_r = len(rays)
-        cols = n_r + n_s * n_f + n_s
-        a = np.zeros((3 + n_s, cols))
-        a[:3, :n_r] = rays.T
-        a[:3, n_r : n_r + n_s * n_f] = vertices.reshape(-1, 3).T
-        weight = max(float(np.linalg.norm(required)), 1.0)
-        for j in range(n_s):
-            a[3 + j, n_r + j * n_f : n_r + (j + 1) * n_f] = weight
-            a[3 + j, n_r + n_s * n_f + j] = weight
-        b = np.concatenate([required, np.full(n_s, weight)])
-        x, residual = nnls(a, b, maxiter=50 * cols)
-        ok = residual <= _FEASIBLE_RESIDUAL * weight * 10
-        return bool(ok), rays.T @ x[:n_r]
+        polygons (vertices (s, f, 3))? The small LP of :func:`sticking_lp`."""
+        return sticking_lp(required, rays, vertices)
 
     def feasible_pushers(self, q: Array, dq: Array) -> Array:
         """(B, P) flags: is the motion dq from q a stable push with pusher p (using the
         robust cones when a margin is set)? Accepts a single (3,) pair or a batch."""
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        if q.size == 3 and dq.size == 3:
+            return self._feasible_one(q.reshape(3), dq.reshape(3))
         mw = self.motion_wrench(q, dq)
         required = -mw.wrench
         ok = self._all_sliding_stable(required)
         for b in np.flatnonzero(mw.sticking.any(axis=1)):
-            verts = self._sticking_vertices(mw, b)
-            for i, cone in enumerate(self.robust_cones):
-                ok[b, i] = self._sticking_feasible(required[b], verts, cone.rays)[0]
+            ok[b] = self._sticking_verdicts(required[b], self._sticking_vertices(mw, b), ok[b])
         return ok
 
+    def _sticking_verdicts(self, required: Array, verts: Array, sliding_ok: Array) -> Array:
+        """(P,) verdicts with sticking points whose friction polygons have scaled wrench
+        vertices ``verts`` (s, f, 3); ``sliding_ok`` (P,) are the verdicts with s = 0,
+        already true where the pusher alone suffices (each polygon holds the origin)."""
+        ok = sliding_ok.copy()
+        for i in np.flatnonzero(~sliding_ok):
+            ok[i] = meets_sticking_set(required, self.robust_cones[i], verts)[0]
+        return ok
+
+    def _feasible_one(self, q: Array, dq: Array) -> Array:
+        """(1, P) verdicts for one pose q (3,) and motion dq (3,): the same arithmetic as
+        :meth:`motion_wrench` and :meth:`_all_sliding_stable`, on Python floats and the
+        precomputed ``_basis`` (see :meth:`_prepare_single`), because for one motion the
+        cost is the number of numpy calls, not the flops."""
+        x, z, theta = q.tolist()
+        h = self.h
+        vx, vz, w = (dq / h).tolist()
+        c, s = math.cos(theta), math.sin(theta)
+        com_x, com_z = self.com.tolist()
+        # COM in the gripper frame and its velocity.
+        cx = c * com_x + s * com_z + x
+        cz = -s * com_x + c * com_z + z
+        vcx = vx + w * (cz - z)
+        vcz = vz - w * (cx - x)
+        # Material velocity at finger point p: u = a + w J p (twist about the origin).
+        ax, az = vx - w * z, vz + w * x
+        speed2 = self._basis @ (2.0 * w * ax, 2.0 * w * az, w * w, ax * ax + az * az)
+        scale = math.hypot(vcx, vcz) + self.rho * abs(w)
+        sticking = speed2 <= (self.stick_tolerance * scale) ** 2
+        any_sticking = bool(sticking.any())
+        if any_sticking:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                k = np.where(sticking, 0.0, -self._slide_force / np.sqrt(speed2))
+        else:
+            k = -self._slide_force / np.sqrt(speed2)
+        # Sliding friction: sum k u and its torque sum k (Jp . u) about the gripper origin.
+        kjx, kjz, kp2, ksum = (k @ self._basis).tolist()
+        fx = w * kjx + ax * ksum
+        fz = w * kjz + az * ksum
+        torque = w * kp2 + ax * kjx + az * kjz - (cz * fx - cx * fz)  # now about the COM
+        # + gravity - M a (gripper frame), then forces into the object frame with R^T.
+        gx = fx - self.mass * vcx / h
+        gz = fz - self.weight - self.mass * vcz / h
+        ty = torque - self.inertia * w / h
+        required = (-(c * gx - s * gz), -(s * gx + c * gz), -ty / self.rho)
+        norm = math.sqrt(required[0] ** 2 + required[1] ** 2 + required[2] ** 2)
+        side = self._planes @ required
+        ok = np.maximum.reduceat(side[: self._n_faces], self._face_start) <= self._tol * norm
+        if len(self._eqs):
+            off = np.abs(side[self._n_faces :]) > self._eq_tol * norm
+            ok[self._eq_owner[off]] = False
+        if any_sticking:
+            # Sticking points relative to the COM, into the object frame.
+            dx = self.fingers.points[sticking, 0] - cx
+            dz = self.fingers.points[sticking, 1] - cz
+            offsets = np.column_stack([c * dx - s * dz, s * dx + c * dz])
+            verts = self._vertices(offsets)
+            ok = self._sticking_verdicts(np.array(required), verts, ok)
+        return ok[None, :]
+
     def _sticking_vertices(self, mw: MotionWrench, b: int) -> Array:
-        mask = mw.sticking[b]
-        offsets = mw.offsets[b][mask]
-        limit = np.full(len(offsets), self.fingers.friction * self.fingers.normal_force)
+        return self._vertices(mw.offsets[b][mw.sticking[b]])
+
+    def _vertices(self, offsets: Array) -> Array:
+        """Scaled wrench vertices (s, f, 3) of the friction polygons of sticking points at
+        ``offsets`` (s, 2) from the COM, object frame."""
+        limit = np.full(len(offsets), self._slide_force)
         return sticking_wrench_vertices(offsets, limit, self.polygon, self.rho)
 
     # ---------------------------------------------------------------- full answer
@@ -255,13 +326,12 @@ class StablePushModel:
         verdicts = []
         for i, pusher in enumerate(self.pushers):
             if sticking.any():
-                stable, witness = self._sticking_feasible(required, verts, self.cones[i].rays)
+                stable, witness = meets_sticking_set(required, self.cones[i], verts)
             else:
-                stable = self.cones[i].contains(required)
-                witness = required
+                stable, witness = self.cones[i].contains(required), required
             wrench = (
                 (float(witness[0]), float(witness[1]), float(witness[2] * self.rho))
-                if stable
+                if stable and witness is not None
                 else None
             )
             margin = self._friction_margin(required, verts, pusher)
@@ -276,27 +346,85 @@ class StablePushModel:
             slip_velocity=mw.slip[0].copy(),
         )
 
-    def _friction_margin(self, required: Array, verts: Array, pusher: PusherContacts) -> float:
-        """Friction fraction to spare (see :class:`PusherVerdict`), by bisection on mu;
-        feasibility is monotone in the pusher's friction."""
+    def friction_needed(self, required: Array, verts: Array, pusher: PusherContacts) -> float:
+        """Least friction of ``pusher`` that makes the scaled required wrench (3,) stable
+        with sticking polygons ``verts`` (s, f, 3) (s may be 0); inf if no friction up to
+        ``_MAX_FRICTION`` would do. Closed form when all finger points slide
+        (:func:`segment_friction_needed`), else bisection: feasibility is monotone in the
+        pusher's friction (the cones grow with it)."""
+        if len(verts) == 0:
+            return segment_friction_needed(required, pusher, self.com, self.rho)
+
+        alone = segment_friction_needed(required, pusher, self.com, self.rho)
 
         def feasible(mu: float) -> bool:
+            # The pusher alone may do (s = 0); otherwise the LP over the cone's rays.
+            if alone <= mu:
+                return True
             rays = point_cone_rays(pusher, self.com, self.rho, mu)
-            return self._sticking_feasible(required, verts, rays)[0]
+            return sticking_lp(required, rays, verts)[0]
 
         if not feasible(_MAX_FRICTION):
+            return math.inf
+        if feasible(0.0):
+            return 0.0
+        lo, hi = 0.0, _MAX_FRICTION
+        while hi - lo > 1e-6 * max(hi, 1e-3):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if feasible(mid) else (mid, hi)
+        return hi
+
+    def _friction_margin(self, required: Array, verts: Array, pusher: PusherContacts) -> float:
+        """Friction fraction to spare (see :class:`PusherVerdict`)."""
+        needed = self.friction_needed(required, verts, pusher)
+        if math.isinf(needed):
             return -1.0
-        needed = 0.0
-        if not feasible(0.0):
-            lo, hi = 0.0, _MAX_FRICTION
-            while hi - lo > 1e-6 * max(hi, 1e-3):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (lo, mid) if feasible(mid) else (mid, hi)
-            needed = hi
         mu = pusher.friction
         if needed <= mu:
             return 1.0 if mu == 0 else 1.0 - needed / mu
         return -(1.0 - mu / needed)
+
+
+def segment_friction_needed(
+    required: Array, pusher: PusherContacts, com: Array, rho: float
+) -> float:
+    """Least friction for which the pusher alone gives the scaled wrench ``required``
+    (fx, fz, ty / rho) (object frame, about the COM); inf if none (any friction).
+
+    A pusher's points lie on one edge, ``p_i = p_0 + s_i t``, with one inward normal n.
+    Forces ``a_i n + b_i t`` (a_i >= 0) sum to the normal force ``A = sum a_i`` and the
+    tangential force ``B = sum b_i``, and their torque about the COM is (``x`` the planar
+    cross product rz*fx - rx*fz)
+
+        ty = A (p_0 - c) x n + (t x n) sum s_i a_i + B (p_0 - c) x t,
+
+    because ``t x t = 0``. So the wrench is feasible iff ``A >= 0``, the centre of pressure
+    ``sum s_i a_i / A`` lies within the points' span [min s_i, max s_i], and
+    ``|B| <= mu A`` (take ``b_i = B a_i / A``): the friction needed is ``|B| / A``.
+    """
+    n, t = pusher.normals[0], pusher.tangents[0]
+    p0 = pusher.points[0] - com
+    s = (pusher.points - pusher.points[0]) @ t
+    fx, fz, ty = float(required[0]), float(required[1]), float(required[2]) * rho
+    size = math.sqrt(fx * fx + fz * fz + (ty / rho) ** 2)
+    if size == 0.0:
+        return 0.0
+    a = fx * n[0] + fz * n[1]
+    b = fx * t[0] + fz * t[1]
+    t_x_n = float(geometry.cross2(t, n))
+    # sum s_i a_i that the torque asks for, and how far it is from what the span allows.
+    moment = (ty - a * float(geometry.cross2(p0, n)) - b * float(geometry.cross2(p0, t))) / t_x_n
+    tol = FACE_TOLERANCE * size
+    if a < -tol:
+        return math.inf
+    a = max(a, 0.0)
+    excess = max(a * float(s.min()) - moment, moment - a * float(s.max()), 0.0)
+    # The torque it cannot make, scaled like the cone's torque row.
+    if excess * abs(t_x_n) / rho > EQUALITY_TOLERANCE * tol:
+        return math.inf
+    if a <= tol:
+        return 0.0 if abs(b) <= tol else math.inf
+    return abs(b) / a
 
 
 def check_push(scenario: Scenario, q, dq) -> PushCheck:
@@ -304,4 +432,11 @@ def check_push(scenario: Scenario, q, dq) -> PushCheck:
     return StablePushModel(scenario).check(np.asarray(q, float), np.asarray(dq, float))
 
 
-__all__ = ["PushCheck", "PusherVerdict", "StablePushModel", "check_push", "geometry"]
+__all__ = [
+    "PushCheck",
+    "PusherVerdict",
+    "StablePushModel",
+    "check_push",
+    "geometry",
+    "segment_friction_needed",
+]
