@@ -1,0 +1,648 @@
+"""The FastAPI application: the REST API under ``/api``, the job manager, the scene.
+
+``create_app(db_path, scene=False)`` builds the app; its lifespan opens the SQLite job
+store, starts the planner worker processes and (with ``scene=True``) the live Viser scene
+from :mod:`server.scene`. ``app.state.jobs`` is the :class:`~server.workers.JobManager`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import re
+from collections.abc import AsyncIterator
+from importlib import metadata
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, FastAPI, Query, Request
+from fastapi import Path as PathParam
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from planner.plan import Plan
+from planner.scenario import ScenarioSpec, builtin_names, load_scenario
+from planner.stable_push import StablePushModel
+from server.jobs import JobStore
+from server.models import (
+    FINAL_STATUSES,
+    Batch,
+    BatchRequest,
+    BatchSubmitted,
+    CheckRequest,
+    CheckResponse,
+    ErrorResponse,
+    Health,
+    InputError,
+    Job,
+    JobList,
+    JobStatus,
+    JobSubmitted,
+    PlanRequest,
+    ScenarioList,
+    ScenarioSummary,
+    apply_overrides,
+    resolve_scenario,
+)
+from server.workers import JobManager, QueueFullError
+
+log = logging.getLogger("prepush.server")
+
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+DEFAULT_LIMITS = {
+    "max_time_limit": 60.0,
+    "max_batch": 200,
+    "max_body": 1 << 20,
+    "max_queued": 10_000,
+}
+
+_ERRORS = {
+    404: {"model": ErrorResponse, "description": "No such resource."},
+    413: {"model": ErrorResponse, "description": "Request body too large."},
+    422: {"model": ErrorResponse, "description": "Invalid input: the fields and reasons."},
+}
+_JOB_ID = Annotated[str, PathParam(min_length=1, max_length=64, description="Job id.")]
+_BATCH_ID = Annotated[str, PathParam(min_length=1, max_length=64, description="Batch id.")]
+
+
+class SceneUnavailableError(RuntimeError):
+    """``scene=True`` but :mod:`server.scene` cannot be imported."""
+
+
+# ============================================================================ errors
+
+
+def _error(status: int, kind: str, errors: list[tuple[str | None, str]]) -> JSONResponse:
+    body = {"error": kind, "detail": [{"field": f, "reason": r} for f, r in errors]}
+    return JSONResponse(body, status_code=status)
+
+
+_TAGS = {"name", "inline"}
+_PREFIXED = re.compile(r"^([A-Za-z_]\w*(?:\.\w+)*): (.+)$", re.S)
+
+
+def _field_of(loc: tuple | list) -> str:
+    parts = [str(p) for p in loc]
+    if parts and parts[0] == "body":
+        parts = parts[1:]
+    out: list[str] = []
+    for i, p in enumerate(parts):
+        # The scenario union's branch tags ('name' / 'inline') are not fields.
+        if p in _TAGS and i > 0 and parts[i - 1] == "scenario":
+            continue
+        if p.startswith("function-") or p.startswith("tagged-union"):
+            continue
+        out.append(p)
+    return ".".join(out) or "body"
+
+
+def _validation_errors(exc: RequestValidationError) -> list[tuple[str | None, str]]:
+    out: list[tuple[str | None, str]] = []
+    for err in exc.errors():
+        field = _field_of(err.get("loc", ()))
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        if err.get("type") == "json_invalid":
+            ctx = err.get("ctx") or {}
+            msg = f"the body is not valid JSON ({ctx.get('error', msg)})"
+            field = "body"
+        elif err.get("type") == "missing" and field == "body":
+            msg = "a JSON body is required"
+        else:
+            m = _PREFIXED.match(msg)
+            if m and err.get("type") == "value_error":
+                # Model-level checks say which field they mean: "pushers.0.segment: ..."
+                field = f"{field}.{m.group(1)}" if field != "body" else m.group(1)
+                msg = m.group(2)
+        out.append((field, msg))
+    return out
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError):
+        return _error(422, "invalid request", _validation_errors(exc))
+
+    @app.exception_handler(InputError)
+    async def _input(request: Request, exc: InputError):
+        return _error(exc.status, exc.kind, exc.errors)
+
+    @app.exception_handler(QueueFullError)
+    async def _full(request: Request, exc: QueueFullError):
+        return _error(429, "too many queued plans", [(None, str(exc))])
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        kind = {404: "not found", 405: "method not allowed"}.get(exc.status_code, "error")
+        response = _error(exc.status_code, kind, [(None, str(exc.detail))])
+        for k, v in (exc.headers or {}).items():
+            response.headers[k] = v
+        return response
+
+
+class BodyLimitMiddleware:
+    """Refuse request bodies over ``limit`` bytes with a 413 that says so (JSON)."""
+
+    def __init__(self, app: ASGIApp, limit: int):
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers") or [])
+        length = headers.get(b"content-length")
+        if length is not None:
+            try:
+                too_big = int(length) > self.limit
+            except ValueError:
+                too_big = False
+            if too_big:
+                await self._refuse(scope, receive, send, int(length))
+                return
+        # Read the body (bounded), then hand it on.
+        chunks: list[bytes] = []
+        size = 0
+        more = True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                # Disconnected before the body was complete.
+                return
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.limit:
+                await self._refuse(scope, receive, send, None)
+                return
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        body = b"".join(chunks)
+        sent = False
+
+        async def replay() -> Message:
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+    async def _refuse(self, scope, receive, send, length: int | None) -> None:
+        got = f"{length} bytes" if length is not None else "more than that"
+        response = _error(
+            413,
+            "request body too large",
+            [("body", f"the body may be at most {self.limit} bytes; got {got}")],
+        )
+        response.headers["connection"] = "close"
+        await response(scope, receive, send)
+
+
+# ============================================================================ helpers
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe: non-finite floats become None, numpy values become Python ones."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _job_response(job: dict[str, Any]) -> dict[str, Any]:
+    job = dict(job)
+    job.setdefault("plan", None)
+    job["progress"] = {**{"iteration": 0, "nodes": 0, "elapsed": 0.0}, **job["progress"]}
+    return job
+
+
+def _not_found(what: str, field: str, value: str) -> InputError:
+    return InputError([(field, f"no {what} with id {value!r}")], status=404, kind="not found")
+
+
+# ============================================================================ routes
+
+
+def _api_router() -> APIRouter:
+    api = APIRouter(prefix="/api", responses=_ERRORS)
+
+    def manager(request: Request) -> JobManager:
+        return request.app.state.jobs
+
+    # ------------------------------------------------------------------ misc
+
+    @api.get("/health", response_model=Health, tags=["server"])
+    async def health(request: Request) -> dict[str, Any]:
+        jobs = manager(request)
+        try:
+            version = metadata.version("prepush")
+        except metadata.PackageNotFoundError:
+            version = "unknown"
+        return {
+            "status": "ok",
+            "version": version,
+            "db": str(jobs.store.path),
+            "limits": request.app.state.limits,
+            **jobs.stats(),
+        }
+
+    @api.get("/scenarios", response_model=ScenarioList, tags=["scenarios"])
+    def scenarios() -> dict[str, Any]:
+        out = []
+        for name in builtin_names():
+            spec = load_scenario(name).spec
+            out.append(
+                ScenarioSummary(
+                    name=spec.name,
+                    description=spec.description,
+                    pushers=[p.name for p in spec.pushers],
+                    start=spec.start,
+                    goal=spec.goal,
+                )
+            )
+        return {"scenarios": out}
+
+    @api.get("/scenarios/{name}", response_model=ScenarioSpec, tags=["scenarios"])
+    def scenario(
+        name: Annotated[str, PathParam(min_length=1, max_length=128)],
+    ) -> ScenarioSpec:
+        if name not in builtin_names():
+            raise InputError(
+                [("path.name", f"no built-in scenario named {name!r}")],
+                status=404,
+                kind="not found",
+            )
+        return load_scenario(name).spec
+
+    # ------------------------------------------------------------------ check
+
+    @api.post("/check", response_model=CheckResponse, tags=["mechanics"])
+    def check(body: CheckRequest) -> dict[str, Any]:
+        """Is the motion from the pose a stable push? The answer of ``prepush check``."""
+        scenario = resolve_scenario(body.scenario)
+        changes = body.model_dump(exclude_none=True, exclude={"scenario", "pose", "motion"})
+        scenario = apply_overrides(scenario, changes)
+        try:
+            answer = StablePushModel(scenario).check(
+                np.asarray(body.pose, dtype=float), np.asarray(body.motion, dtype=float)
+            )
+        except Exception as exc:  # inputs that pass the schema but the mechanics refuse
+            log.warning("check failed", exc_info=True)
+            raise InputError(
+                [
+                    (
+                        "scenario",
+                        "the mechanics could not evaluate this scenario and motion "
+                        f"({type(exc).__name__}: {exc})",
+                    )
+                ]
+            ) from None
+        return _clean(answer.to_dict())
+
+    # ------------------------------------------------------------------ plans
+
+    @api.post(
+        "/plans",
+        status_code=202,
+        response_model=JobSubmitted,
+        responses={429: {"model": ErrorResponse, "description": "Queue full."}},
+        tags=["plans"],
+    )
+    async def submit_plan(body: PlanRequest, request: Request, response: Response):
+        """Queue a plan; follow it at ``/api/plans/{id}`` or ``/api/plans/{id}/events``."""
+        scenario = resolve_scenario(body.scenario)
+        changes = body.model_dump(exclude_none=True, exclude={"scenario"})
+        jobs = manager(request)
+        _, ids = jobs.submit_many(
+            scenario, [changes], max_time_limit=request.app.state.limits["max_time_limit"]
+        )
+        job = jobs.get(ids[0], with_plan=False)
+        assert job is not None
+        url = f"/api/plans/{ids[0]}"
+        response.headers["Location"] = url
+        return {"id": ids[0], "status": job["status"], "url": url, "events": f"{url}/events"}
+
+    @api.get("/plans", response_model=JobList, tags=["plans"])
+    async def list_plans(
+        request: Request,
+        status: Annotated[JobStatus | None, Query(description="Only jobs in this state.")] = None,
+        limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+    ) -> dict[str, Any]:
+        """The most recent jobs first (without their plans)."""
+        jobs = manager(request).list(status=status, limit=limit)
+        return {"jobs": [_job_response(j) for j in jobs]}
+
+    @api.get("/plans/{job_id}", response_model=Job, tags=["plans"])
+    async def get_plan(job_id: _JOB_ID, request: Request) -> dict[str, Any]:
+        """Status, progress, and the plan once done."""
+        job = manager(request).get(job_id)
+        if job is None:
+            raise _not_found("plan job", "path.job_id", job_id)
+        return _job_response(job)
+
+    @api.get(
+        "/plans/{job_id}/plan",
+        response_model=Plan,
+        responses={409: {"model": ErrorResponse, "description": "No plan yet."}},
+        tags=["plans"],
+    )
+    async def get_plan_document(job_id: _JOB_ID, request: Request) -> Response:
+        """Only the plan document (the file ``prepush plan --out`` writes)."""
+        jobs = manager(request)
+        job = jobs.get(job_id, with_plan=False)
+        if job is None:
+            raise _not_found("plan job", "path.job_id", job_id)
+        text = jobs.store.plan_json(job_id)
+        if text is None:
+            raise InputError(
+                [("path.job_id", f"job {job_id!r} has no plan (status {job['status']})")],
+                status=409,
+                kind="no plan",
+            )
+        return Response(text, media_type="application/json")
+
+    @api.get(
+        "/plans/{job_id}/events",
+        response_class=StreamingResponse,
+        responses={
+            200: {
+                "description": "Server-sent events: status, running, tree (edges in "
+                "batches), progress, best, done.",
+                "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            }
+        },
+        tags=["plans"],
+    )
+    async def plan_events(job_id: _JOB_ID, request: Request) -> StreamingResponse:
+        """Server-sent events while the job runs; a finished job gives status and done."""
+        sub = manager(request).subscribe(job_id)
+        if sub is None:
+            raise _not_found("plan job", "path.job_id", job_id)
+
+        async def stream() -> AsyncIterator[str]:
+            try:
+                yield "retry: 2000\n\n"
+                while True:
+                    try:
+                        ev = await sub.next(timeout=15.0)
+                    except StopAsyncIteration:
+                        break
+                    if ev is None:
+                        yield ": keep-alive\n\n"
+                        continue
+                    data = json.dumps(ev["data"], separators=(",", ":"))
+                    yield f"event: {ev['event']}\ndata: {data}\n\n"
+            finally:
+                sub.close()
+
+        return StreamingResponse(
+            stream(),
+            media_type="text/event-stream",
+            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+        )
+
+    @api.delete(
+        "/plans/{job_id}",
+        response_model=Job,
+        responses={
+            202: {"model": Job, "description": "Cancel sent; the job is still stopping."},
+            409: {"model": ErrorResponse, "description": "The job already finished."},
+        },
+        tags=["plans"],
+    )
+    async def cancel_plan(job_id: _JOB_ID, request: Request, response: Response):
+        """Cancel a queued or running job; waits up to 2 s for it to stop."""
+        jobs = manager(request)
+        job = jobs.get(job_id, with_plan=False)
+        if job is None:
+            raise _not_found("plan job", "path.job_id", job_id)
+        if job["status"] in FINAL_STATUSES:
+            raise InputError(
+                [("path.job_id", f"job {job_id!r} already finished (status {job['status']})")],
+                status=409,
+                kind="already finished",
+            )
+        jobs.cancel(job_id)
+        if not await jobs.wait(job_id, timeout=2.0):
+            response.status_code = 202
+        job = jobs.get(job_id)
+        assert job is not None
+        return _job_response(job)
+
+    # ------------------------------------------------------------------ batches
+
+    @api.post(
+        "/batches",
+        status_code=202,
+        response_model=BatchSubmitted,
+        responses={429: {"model": ErrorResponse, "description": "Queue full."}},
+        tags=["batches"],
+    )
+    async def submit_batch(body: BatchRequest, request: Request, response: Response):
+        """Many plans at once: ``items`` (overrides each), ``goals``, or a ``grid``."""
+        limits = request.app.state.limits
+        size = body.size()
+        kind = "items" if body.items is not None else "goals" if body.goals else "grid"
+        if size > limits["max_batch"]:
+            raise InputError(
+                [
+                    (
+                        kind,
+                        f"a batch of {size} plans exceeds this server's maximum of "
+                        f"{limits['max_batch']}",
+                    )
+                ]
+            )
+        scenario = resolve_scenario(body.scenario)
+        batch_id, ids = manager(request).submit_many(
+            scenario,
+            body.item_changes(),
+            batch_request=body.model_dump(mode="json", exclude_none=True),
+            max_time_limit=limits["max_time_limit"],
+            field_prefix=lambda i: f"{kind}.{i}.",
+        )
+        url = f"/api/batches/{batch_id}"
+        response.headers["Location"] = url
+        return {"id": batch_id, "size": len(ids), "jobs": ids, "url": url}
+
+    @api.get("/batches/{batch_id}", response_model=Batch, tags=["batches"])
+    async def get_batch(batch_id: _BATCH_ID, request: Request) -> dict[str, Any]:
+        """Per-item status and results, and a summary."""
+        batch = manager(request).get_batch(batch_id)
+        if batch is None:
+            raise _not_found("batch", "path.batch_id", batch_id)
+        return _batch_response(batch)
+
+    @api.delete("/batches/{batch_id}", response_model=Batch, tags=["batches"])
+    async def cancel_batch(batch_id: _BATCH_ID, request: Request) -> dict[str, Any]:
+        """Cancel every item not finished yet."""
+        batch = manager(request).cancel_batch(batch_id)
+        if batch is None:
+            raise _not_found("batch", "path.batch_id", batch_id)
+        return _batch_response(batch)
+
+    return api
+
+
+def _batch_response(batch: dict[str, Any]) -> dict[str, Any]:
+    items = []
+    by_status: dict[str, int] = {}
+    times = []
+    found = 0
+    done = 0
+    for job in batch["items"]:
+        s = job["summary"] or {}
+        by_status[job["status"]] = by_status.get(job["status"], 0) + 1
+        if job["status"] == "done":
+            done += 1
+            found += bool(s.get("found"))
+            if s.get("planning_time_s") is not None:
+                times.append(float(s["planning_time_s"]))
+        items.append(
+            {
+                **s,
+                "index": job["batch_index"],
+                "job_id": job["id"],
+                "status": job["status"],
+                "overrides": job["overrides"],
+                "error": job["error"],
+            }
+        )
+    finished = sum(v for k, v in by_status.items() if k in FINAL_STATUSES)
+    return {
+        "id": batch["id"],
+        "scenario": batch["scenario_name"],
+        "created_at": batch["created_at"],
+        "size": batch["size"],
+        "items": items,
+        "summary": {
+            "total": len(items),
+            "finished": finished,
+            "by_status": by_status,
+            "found": found,
+            "success_rate": found / done if done else None,
+            "median_planning_time_s": float(np.median(times)) if times else None,
+            "mean_planning_time_s": float(np.mean(times)) if times else None,
+            "all_finished": finished == len(items),
+        },
+    }
+
+
+# ============================================================================ the app
+
+
+def create_app(
+    db_path: str | Path,
+    *,
+    scene: bool = False,
+    scenario: str | None = None,
+    host: str = "127.0.0.1",
+    workers: int | None = None,
+    max_time_limit: float = DEFAULT_LIMITS["max_time_limit"],
+    max_batch: int = DEFAULT_LIMITS["max_batch"],
+    max_body: int = DEFAULT_LIMITS["max_body"],
+    max_queued: int = DEFAULT_LIMITS["max_queued"],
+) -> FastAPI:
+    """The app. With ``scene=True`` it includes :mod:`server.scene`'s router and runs its
+    ``scene_lifespan``; with ``scene=False`` nothing of viser is imported."""
+    scene_mod = None
+    if scene:
+        try:
+            from server import scene as scene_mod
+        except ImportError as exc:
+            raise SceneUnavailableError(
+                f"the live 3D scene is not available ({exc}); "
+                "run `prepush serve --no-scene` for the API alone"
+            ) from exc
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        store = JobStore(db_path)
+        jobs = JobManager(store, workers=workers, max_queued=max_queued)
+        await jobs.start()
+        app.state.jobs = jobs
+        if jobs.recovered["interrupted"] or jobs.recovered["requeued"]:
+            log.warning(
+                "job store %s: %d interrupted job(s) marked, %d queued job(s) re-queued",
+                db_path,
+                jobs.recovered["interrupted"],
+                jobs.recovered["requeued"],
+            )
+        try:
+            if scene_mod is not None:
+                async with scene_mod.scene_lifespan(app, host=host, scenario=scenario):
+                    yield
+            else:
+                yield
+        finally:
+            await jobs.stop()
+            store.close()
+
+    app = FastAPI(
+        title="prepush",
+        summary="Stable prehensile pushing: check pushes and plan in-hand regrasps.",
+        description=(
+            "Plans of in-hand pushes for a parallel-jaw gripper (Chavan-Dafle & Rodriguez, "
+            "ICRA 2018). SI units everywhere: metres, radians, newtons, seconds. Poses are "
+            "(x, z, theta) of the object in the gripper frame. Errors name the field and "
+            "the reason."
+        ),
+        version=_version(),
+        lifespan=lifespan,
+    )
+    app.state.limits = {
+        "max_time_limit": float(max_time_limit),
+        "max_batch": int(max_batch),
+        "max_body": int(max_body),
+        "max_queued": int(max_queued),
+    }
+    app.state.db_path = str(db_path)
+    _install_error_handlers(app)
+    app.add_middleware(BodyLimitMiddleware, limit=int(max_body))
+    app.include_router(_api_router())
+    if scene_mod is not None:
+        app.include_router(scene_mod.router)
+    if (WEB_DIR / "index.html").exists():
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    else:
+
+        @app.get("/", include_in_schema=False)
+        async def index() -> HTMLResponse:
+            return HTMLResponse(_FALLBACK_INDEX)
+
+    return app
+
+
+def _version() -> str:
+    try:
+        return metadata.version("prepush")
+    except metadata.PackageNotFoundError:
+        return "0"
+
+
+_FALLBACK_INDEX = """<!doctype html>
+<html><head><meta charset="utf-8"><title>prepush</title></head>
+<body style="font-family: sans-serif; max-width: 40em; margin: 2em auto">
+<h1>prepush</h1>
+<p>Stable prehensile pushing: the REST API is under <code>/api</code>.</p>
+<ul>
+<li><a href="/docs">API documentation</a> (<a href="/openapi.json">OpenAPI</a>)</li>
+<li><a href="/api/health">/api/health</a></li>
+<li><a href="/api/scenarios">/api/scenarios</a></li>
+</ul>
+</body></html>
+"""

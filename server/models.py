@@ -1,0 +1,496 @@
+"""Request and response bodies of the REST API (pydantic; they make the OpenAPI document).
+
+Everything is SI (DESIGN.md §1). A scenario is given either by the name of a built-in or
+inline as a full scenario document (:class:`planner.scenario.ScenarioSpec`); plan requests
+add overrides (goal, friction, grip force, seed, budget) on top of it.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    model_validator,
+)
+
+from planner.plan import Plan
+from planner.scenario import (
+    Finite,
+    Pose,
+    Scenario,
+    ScenarioError,
+    ScenarioSpec,
+    builtin_names,
+    describe_validation_error,
+    load_scenario,
+)
+
+JobStatus = Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
+FINAL_STATUSES: frozenset[str] = frozenset({"done", "failed", "cancelled", "interrupted"})
+
+# Absolute caps that the schema states; the server's configured limits (lower) are checked
+# in the handlers so that they can be set per deployment.
+HARD_MAX_BATCH = 10_000
+HARD_MAX_TIME_LIMIT = 3600.0
+
+
+def _known_builtin(name: str) -> str:
+    names = builtin_names()
+    if name not in names:
+        raise ValueError(f"no built-in scenario named {name!r} (built-ins: {', '.join(names)})")
+    return name
+
+
+ScenarioName = Annotated[
+    str,
+    AfterValidator(_known_builtin),
+    Field(
+        min_length=1,
+        max_length=128,
+        description="Name of a built-in scenario (see GET /api/scenarios).",
+        examples=["square-prism-offset-high-friction"],
+    ),
+]
+
+
+def _scenario_kind(value: Any) -> str:
+    if isinstance(value, str):
+        return "name"
+    return "inline"
+
+
+ScenarioInput = Annotated[
+    Annotated[ScenarioName, Tag("name")] | Annotated[ScenarioSpec, Tag("inline")],
+    Discriminator(_scenario_kind),
+    Field(description="A built-in scenario's name, or a whole scenario document."),
+]
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ----------------------------------------------------------------------------- errors
+
+
+class FieldError(BaseModel):
+    field: str | None = Field(
+        description="Dotted path of the offending input (body fields without a prefix; "
+        "'path.' and 'query.' for URL parts), or null when no single field is at fault."
+    )
+    reason: str
+
+
+class ErrorResponse(BaseModel):
+    error: str = Field(description="Short kind of error, e.g. 'invalid request', 'not found'.")
+    detail: list[FieldError]
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+
+class ScenarioSummary(BaseModel):
+    name: str
+    description: str
+    pushers: list[str]
+    start: Pose
+    goal: Pose
+
+
+class ScenarioList(BaseModel):
+    scenarios: list[ScenarioSummary]
+
+
+# ----------------------------------------------------------------------------- check
+
+
+class Overrides(_Body):
+    """Changes applied to the scenario before checking or planning (all optional)."""
+
+    start: Pose | None = Field(None, description="Start pose (x, z, theta), m and rad.")
+    goal: Pose | None = Field(None, description="Goal pose (x, z, theta), m and rad.")
+    pusher_friction: Finite | None = Field(
+        None, ge=0, description="Friction coefficient given to every pusher."
+    )
+    finger_friction: Finite | None = Field(None, ge=0, description="Finger-object friction.")
+    grip_force: Finite | None = Field(None, gt=0, description="Squeeze force per finger, N.")
+    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="Planner random seed.")
+    time_limit: Finite | None = Field(
+        None, gt=0, le=HARD_MAX_TIME_LIMIT, description="Planning time budget, s."
+    )
+    max_iterations: int | None = Field(None, ge=1, le=10**9)
+    max_switch_overs: int | None = Field(None, ge=0, le=1000)
+    margin: Finite | None = Field(
+        None, ge=0, lt=1, description="Friction fraction every planned step must spare."
+    )
+
+    def changes(self) -> dict[str, Any]:
+        return self.model_dump(exclude_none=True)
+
+
+OVERRIDE_FIELDS = tuple(Overrides.model_fields)
+
+
+class CheckRequest(Overrides):
+    """One pose and one small motion: is it a stable push? (like ``prepush check``)."""
+
+    scenario: ScenarioInput
+    pose: Pose = Field(description="Object pose q = (x, z, theta), m and rad.")
+    motion: Pose = Field(description="Small motion dq = (dx, dz, dtheta), m and rad.")
+
+
+class PusherAnswer(BaseModel):
+    name: str
+    stable: bool
+    margin: float
+    wrench: list[float] | None
+
+
+class FingerAnswer(BaseModel):
+    points: list[list[float]]
+    modes: list[Literal["stick", "slide"]]
+    sticking: int
+    sliding: int
+
+
+class CheckResponse(BaseModel):
+    """The same document as ``prepush check`` prints."""
+
+    stable: bool
+    pushers: list[PusherAnswer]
+    motion_wrench: list[float]
+    fingers: FingerAnswer
+
+
+# ----------------------------------------------------------------------------- plans
+
+
+class PlanRequest(Overrides):
+    """A planning job: a scenario and optional overrides."""
+
+    scenario: ScenarioInput
+
+
+class Progress(BaseModel):
+    iteration: int = 0
+    nodes: int = 0
+    elapsed: float = 0.0
+    best_cost: float | None = None
+    best_switch_overs: int | None = None
+    temperature: float | None = None
+    fraction: float = Field(0.0, description="elapsed / time budget, 0..1 (1 when finished).")
+
+
+class JobSubmitted(BaseModel):
+    id: str
+    status: JobStatus
+    url: str
+    events: str
+
+
+class PlanSummary(BaseModel):
+    found: bool | None = None
+    reason: str | None = None
+    pushes: int | None = None
+    switch_overs: int | None = None
+    planning_time_s: float | None = None
+    iterations: int | None = None
+    tree_size: int | None = None
+    cost: float | None = None
+    final_position_error_m: float | None = None
+    final_angle_error_rad: float | None = None
+
+
+class Job(BaseModel):
+    id: str
+    status: JobStatus
+    scenario: str = Field(description="Name of the scenario planned.")
+    overrides: dict[str, Any]
+    batch_id: str | None = None
+    batch_index: int | None = None
+    created_at: float = Field(description="Unix time, s.")
+    started_at: float | None = None
+    finished_at: float | None = None
+    time_limit: float
+    progress: Progress
+    summary: PlanSummary
+    error: str | None = None
+    cancel_requested: bool = False
+    plan: Plan | None = Field(None, description="The plan, once the job is done.")
+
+
+class JobList(BaseModel):
+    jobs: list[Job]
+
+
+# ----------------------------------------------------------------------------- batches
+
+
+class Grid(_Body):
+    """The cartesian product of the lists given (at least one)."""
+
+    pusher_friction: list[Annotated[Finite, Field(ge=0)]] | None = Field(
+        None, min_length=1, max_length=HARD_MAX_BATCH
+    )
+    grip_force: list[Annotated[Finite, Field(gt=0)]] | None = Field(
+        None, min_length=1, max_length=HARD_MAX_BATCH
+    )
+    finger_friction: list[Annotated[Finite, Field(ge=0)]] | None = Field(
+        None, min_length=1, max_length=HARD_MAX_BATCH
+    )
+
+    @model_validator(mode="after")
+    def _some(self) -> Grid:
+        if all(getattr(self, k) is None for k in Grid.model_fields):
+            raise ValueError("give at least one of pusher_friction, grip_force, finger_friction")
+        return self
+
+    def size(self) -> int:
+        n = 1
+        for k in Grid.model_fields:
+            values = getattr(self, k)
+            if values is not None:
+                n *= len(values)
+        return n
+
+    def items(self) -> list[dict[str, float]]:
+        out: list[dict[str, float]] = [{}]
+        for k in Grid.model_fields:
+            values = getattr(self, k)
+            if values is not None:
+                out = [{**o, k: v} for o in out for v in values]
+        return out
+
+
+class BatchRequest(Overrides):
+    """Many plans of one scenario. The top-level overrides apply to every item; give exactly
+    one of ``items`` (overrides per plan), ``goals`` (one plan per goal) or ``grid``."""
+
+    scenario: ScenarioInput
+    items: list[Overrides] | None = Field(None, min_length=1, max_length=HARD_MAX_BATCH)
+    goals: list[Pose] | None = Field(None, min_length=1, max_length=HARD_MAX_BATCH)
+    grid: Grid | None = None
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> BatchRequest:
+        given = [k for k in ("items", "goals", "grid") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "give exactly one of 'items', 'goals' or 'grid'"
+                + (f" (got {', '.join(given)})" if given else "")
+            )
+        return self
+
+    def size(self) -> int:
+        if self.items is not None:
+            return len(self.items)
+        if self.goals is not None:
+            return len(self.goals)
+        assert self.grid is not None
+        return self.grid.size()
+
+    def item_changes(self) -> list[dict[str, Any]]:
+        """Per item, the overrides (common ones first, the item's on top)."""
+        common = Overrides.model_validate({k: getattr(self, k) for k in OVERRIDE_FIELDS}).changes()
+        if self.items is not None:
+            specific = [o.changes() for o in self.items]
+        elif self.goals is not None:
+            specific = [{"goal": g} for g in self.goals]
+        else:
+            assert self.grid is not None
+            specific = self.grid.items()
+        return [{**common, **s} for s in specific]
+
+
+class BatchSubmitted(BaseModel):
+    id: str
+    size: int
+    jobs: list[str]
+    url: str
+
+
+class BatchItem(PlanSummary):
+    index: int
+    job_id: str
+    status: JobStatus
+    overrides: dict[str, Any]
+    error: str | None = None
+
+
+class BatchSummary(BaseModel):
+    total: int
+    finished: int
+    by_status: dict[str, int]
+    found: int
+    success_rate: float | None = Field(description="found / done, null before any is done.")
+    median_planning_time_s: float | None
+    mean_planning_time_s: float | None
+    all_finished: bool
+
+
+class Batch(BaseModel):
+    id: str
+    scenario: str
+    created_at: float
+    size: int
+    items: list[BatchItem]
+    summary: BatchSummary
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    version: str
+    workers: int
+    workers_alive: int
+    queued: int
+    running: int
+    db: str
+    limits: dict[str, float | int]
+
+
+# ----------------------------------------------------------------------------- resolving
+
+
+class InputError(Exception):
+    """Bad input found after schema validation; ``errors`` lists (field, reason)."""
+
+    def __init__(
+        self,
+        errors: list[tuple[str | None, str]],
+        *,
+        status: int = 422,
+        kind: str = "invalid request",
+    ):
+        self.errors = errors
+        self.status = status
+        self.kind = kind
+        super().__init__("; ".join(f"{f}: {r}" for f, r in errors))
+
+
+def resolve_scenario(value: str | ScenarioSpec, field: str = "scenario") -> Scenario:
+    """A built-in by name (only built-ins: the API never reads arbitrary paths) or an
+    inline document."""
+    if isinstance(value, ScenarioSpec):
+        return Scenario(value)
+    names = builtin_names()
+    if value not in names:
+        raise InputError(
+            [(field, f"no built-in scenario named {value!r} (built-ins: {', '.join(names)})")]
+        )
+    try:
+        return load_scenario(value)
+    except ScenarioError as exc:  # a broken asset is the server's fault, but say what
+        raise InputError([(f"{field}.{f}", r) for f, r in exc.errors]) from None
+
+
+# Scenario paths (as pydantic names them) that an override sets.
+_OVERRIDE_OF_PATH = {
+    "start": "start",
+    "goal": "goal",
+    "fingers.grip_force": "grip_force",
+    "fingers.friction": "finger_friction",
+    "planner.seed": "seed",
+    "planner.time_limit": "time_limit",
+    "planner.max_iterations": "max_iterations",
+    "planner.max_switch_overs": "max_switch_overs",
+    "planner.margin": "margin",
+}
+
+
+def _override_field(path: str, reason: str, changes: dict[str, Any]) -> str | None:
+    if path.startswith("pushers.") and path.endswith(".friction"):
+        return "pusher_friction" if "pusher_friction" in changes else None
+    name = _OVERRIDE_OF_PATH.get(path)
+    if name is not None and name in changes:
+        return name
+    if "start pose" in reason and "start" in changes:
+        return "start"
+    return None
+
+
+def apply_overrides(
+    scenario: Scenario,
+    changes: dict[str, Any],
+    *,
+    max_time_limit: float | None = None,
+    prefix: str = "",
+) -> Scenario:
+    """The scenario with :class:`Overrides` fields applied (validated again), and the time
+    budget checked against the server's maximum. Errors name the override's field."""
+    changes = {k: v for k, v in changes.items() if v is not None}
+    unknown = sorted(set(changes) - set(OVERRIDE_FIELDS))
+    if unknown:
+        raise InputError([(f"{prefix}{k}", "not an override this server knows") for k in unknown])
+    top: dict[str, Any] = {}
+    if "start" in changes:
+        top["start"] = list(changes["start"])
+    if "goal" in changes:
+        top["goal"] = list(changes["goal"])
+    fingers = {}
+    if "grip_force" in changes:
+        fingers["grip_force"] = changes["grip_force"]
+    if "finger_friction" in changes:
+        fingers["friction"] = changes["finger_friction"]
+    if fingers:
+        top["fingers"] = fingers
+    if "pusher_friction" in changes:
+        top["pushers"] = [
+            {**p.model_dump(mode="json"), "friction": changes["pusher_friction"]}
+            for p in scenario.spec.pushers
+        ]
+    planner = {
+        k: changes[k]
+        for k in ("seed", "time_limit", "max_iterations", "max_switch_overs", "margin")
+        if k in changes
+    }
+    if planner:
+        top["planner"] = planner
+    if top:
+        try:
+            scenario = scenario.with_changes(**top)
+        except ValidationError as exc:
+            errors = []
+            for path, reason in describe_validation_error(exc):
+                name = _override_field(path, reason, changes)
+                if name is not None:
+                    errors.append((f"{prefix}{name}", reason))
+                else:
+                    errors.append(
+                        (f"{prefix}scenario", f"with the overrides applied: {path}: {reason}")
+                    )
+            raise InputError(errors) from None
+    limit = scenario.spec.planner.time_limit
+    if max_time_limit is not None and limit > max_time_limit:
+        field = f"{prefix}time_limit" if "time_limit" in changes else "scenario.planner.time_limit"
+        raise InputError(
+            [
+                (
+                    field,
+                    f"a time budget of {limit:g} s exceeds this server's maximum of "
+                    f"{max_time_limit:g} s per plan",
+                )
+            ]
+        )
+    return scenario
+
+
+__all__ = [
+    "FINAL_STATUSES",
+    "Batch",
+    "BatchRequest",
+    "CheckRequest",
+    "CheckResponse",
+    "ErrorResponse",
+    "InputError",
+    "Job",
+    "PlanRequest",
+    "apply_overrides",
+    "resolve_scenario",
+]

@@ -1,0 +1,237 @@
+"""Shared fixtures: a real ``prepush serve`` process on a free loopback port.
+
+``serve_process(db, scene=False, ...)`` starts ``prepush serve --host 127.0.0.1 --port
+<free> --db <db> [--no-scene]`` in its own session, waits for ``/api/health`` and returns
+a :class:`ServerProcess` (``.url``, ``.client()``, ``.stop()``, ``.kill()``, ``.log()``).
+The ``server_factory`` fixture starts any number of them and stops all at teardown;
+``api_server`` is one API-only server shared by a test module.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import pytest
+
+LOOPBACK = "127.0.0.1"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        return s.getsockname()[1]
+
+
+def _prepush_command() -> list[str]:
+    script = Path(sys.executable).with_name("prepush")
+    if script.exists():
+        return [str(script)]
+    return [sys.executable, "-m", "planner.cli"]
+
+
+@dataclass
+class ServerProcess:
+    url: str
+    port: int
+    db: Path
+    process: subprocess.Popen
+    log_path: Path
+    _clients: list[httpx.Client] = field(default_factory=list)
+
+    def client(self, timeout: float = 30.0) -> httpx.Client:
+        c = httpx.Client(base_url=self.url, timeout=timeout)
+        self._clients.append(c)
+        return c
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    @property
+    def running(self) -> bool:
+        return self.process.poll() is None
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """Graceful stop (SIGTERM, like Ctrl-C); kills the process group if it hangs."""
+        self._close_clients()
+        if self.running:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self._kill_group()
+        self._reap_group()
+        return self.process.returncode
+
+    def kill(self) -> None:
+        """SIGKILL the server process alone (a crash); its planner workers notice and exit."""
+        self._close_clients()
+        if self.running:
+            self.process.kill()
+            self.process.wait(10)
+        self._reap_group()
+
+    def _close_clients(self) -> None:
+        for c in self._clients:
+            with contextlib.suppress(Exception):
+                c.close()
+        self._clients.clear()
+
+    def _kill_group(self) -> None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.process.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(10)
+
+    def _reap_group(self, timeout: float = 10.0) -> None:
+        """Wait for the session's other processes (planner workers) to exit, then kill
+        whatever is left of the group this fixture created."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                os.killpg(self.process.pid, 0)
+            except (ProcessLookupError, PermissionError):
+                return
+            time.sleep(0.05)
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.process.pid, signal.SIGKILL)
+
+
+def serve_process(
+    db: Path,
+    *,
+    scene: bool = False,
+    scenario: str | None = None,
+    env: dict[str, str] | None = None,
+    extra_args: list[str] | None = None,
+    log_path: Path | None = None,
+    timeout: float = 60.0,
+    attempts: int = 3,
+) -> ServerProcess:
+    """Start ``prepush serve`` on a free loopback port and wait until it answers."""
+    log_path = log_path or Path(str(db) + f".{time.monotonic_ns()}.log")
+    full_env = {**os.environ, "PREPUSH_ACCESS_LOG": "0", "PYTHONUNBUFFERED": "1", **(env or {})}
+    last_error = ""
+    for _ in range(attempts):
+        port = free_port()
+        cmd = [
+            *_prepush_command(),
+            "serve",
+            "--host",
+            LOOPBACK,
+            "--port",
+            str(port),
+            "--db",
+            str(db),
+        ]
+        if not scene:
+            cmd.append("--no-scene")
+        if scenario is not None:
+            cmd += ["--scenario", scenario]
+        cmd += extra_args or []
+        with open(log_path, "ab") as log:
+            proc = subprocess.Popen(
+                cmd,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=full_env,
+                start_new_session=True,
+            )
+        server = ServerProcess(f"http://{LOOPBACK}:{port}", port, Path(db), proc, log_path)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and server.running:
+            try:
+                r = httpx.get(f"{server.url}/api/health", timeout=2.0)
+                if r.status_code == 200 and r.json()["workers_alive"] >= 1:
+                    return server
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        last_error = server.log()[-3000:]
+        server.stop()
+        if "address already in use" not in last_error.lower():
+            break
+    raise RuntimeError(f"prepush serve did not come up; its log:\n{last_error}")
+
+
+@pytest.fixture
+def server_factory(tmp_path):
+    """``start(db=None, **kwargs) -> ServerProcess``; every server is stopped at teardown."""
+    started: list[ServerProcess] = []
+
+    def start(db: Path | None = None, **kwargs) -> ServerProcess:
+        server = serve_process(db or tmp_path / "jobs.db", **kwargs)
+        started.append(server)
+        return server
+
+    yield start
+    for server in started:
+        server.stop()
+
+
+@pytest.fixture(scope="module")
+def api_server(tmp_path_factory):
+    """One API-only server (2 planner workers) shared by the tests of a module."""
+    db = tmp_path_factory.mktemp("api") / "jobs.db"
+    server = serve_process(db, env={"PREPUSH_WORKERS": "2"})
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def api(api_server):
+    """An httpx client on ``api_server``."""
+    with httpx.Client(base_url=api_server.url, timeout=30.0) as client:
+        yield client
+
+
+# ----------------------------------------------------------------------------- helpers
+# Plain functions for API tests (``from conftest import wait_for_job, read_events``).
+
+FINAL = {"done", "failed", "cancelled", "interrupted"}
+QUICK = "square-prism-offset-high-friction"
+"""A built-in that plans in milliseconds."""
+UNREACHABLE_GOAL = [0.2, 0.0, 0.0]
+"""Beyond where the fingers can hold the square prism: the planner runs its whole budget."""
+
+
+def wait_for_job(client: httpx.Client, job_id: str, statuses=FINAL, timeout: float = 60.0):
+    """Poll GET /api/plans/{id} until its status is in ``statuses``; returns the job."""
+    deadline = time.monotonic() + timeout
+    while True:
+        job = client.get(f"/api/plans/{job_id}").raise_for_status().json()
+        if job["status"] in statuses:
+            return job
+        if time.monotonic() > deadline:
+            raise AssertionError(f"job {job_id} still {job['status']} after {timeout} s")
+        time.sleep(0.05)
+
+
+def read_events(client: httpx.Client, path: str, timeout: float = 60.0) -> list[tuple[str, dict]]:
+    """Read a server-sent event stream to its end: [(event, data), ...]."""
+    import json
+
+    events: list[tuple[str, dict]] = []
+    name, data = None, []
+    with client.stream("GET", path, timeout=timeout) as r:
+        assert r.status_code == 200, r.read()
+        assert r.headers["content-type"].startswith("text/event-stream")
+        for line in r.iter_lines():
+            if line == "":
+                if name is not None:
+                    events.append((name, json.loads("\n".join(data))))
+                name, data = None, []
+            elif line.startswith("event:"):
+                name = line[6:].strip()
+            elif line.startswith("data:"):
+                data.append(line[5:].strip())
+    return events
