@@ -1,0 +1,826 @@
+"""The live Viser scene: see the planner think, edit the setup, re-plan on the spot.
+
+:func:`scene_lifespan` starts a :class:`LiveScene` (a ``viser.ViserServer`` on an internal
+port, a planning worker process and one scene-writer thread); :data:`router` serves the
+viser client under ``/scene/`` and relays its websocket to the internal port, so a user
+needs only the FastAPI address.
+
+Threads: GUI callbacks (viser's thread pool) and the worker's results only *post events*;
+the writer thread owns every scene and GUI handle, debounces edits (re-planning 0.2 s after
+the last one, cancelling the running plan), streams the tree in chunks and plays plans.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import math
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse
+
+from planner import geometry
+from planner.plan import Plan
+from planner.planning import default_bounds
+from planner.scenario import Scenario, ScenarioError, builtin_names, load_scenario, parse_scenario
+from planner.stable_push import StablePushModel
+from server.scene_gui import SceneGui
+from server.scene_objects import (
+    FRICTION_COLOR,
+    GRAVITY_COLOR,
+    PhysicalScene,
+    place_on_boundary,
+    pusher_color,
+    pusher_shapes,
+    theta_of,
+    xyz,
+)
+from server.scene_views import WRENCH_SIZE, TreeView, WrenchView
+from server.scene_worker import PlanWorker
+
+DEFAULT_SCENARIO = "square-prism-offset-high-friction"
+DEBOUNCE_S = 0.2
+FRAME_S = 1 / 30
+PLAYBACK_S = 3.0
+"""A plan plays in about this long, whatever its number of steps."""
+
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+
+def envmap_enabled() -> bool:
+    """``PREPUSH_SCENE_ENVMAP=0`` turns viser's HDRI off (software rendering stalls on it)."""
+    return os.environ.get("PREPUSH_SCENE_ENVMAP", "1").strip().lower() not in ("0", "false", "no")
+
+
+class LiveScene:
+    """One viser server showing one editable scenario, shared by every browser."""
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        scenario: str | Scenario | None = None,
+        envmap: bool | None = None,
+    ):
+        self.host = host
+        self._events: queue.Queue = queue.Queue()
+        self._stopping = False
+        self.builtins = builtin_names()
+        self.uploaded: dict[str, Scenario] = {}
+        if isinstance(scenario, Scenario):
+            first = scenario
+        else:
+            first = load_scenario(scenario or DEFAULT_SCENARIO)
+        if first.name not in self.builtins:
+            self.uploaded[first.name] = first
+        self.scenario = first
+        self.model = StablePushModel(first)
+
+        # viser prints its own address box; users go through /scene/ on the API's address.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host=host, port=port, label="prepush", verbose=False)
+        self.viser_port = self.server.get_port()
+        try:
+            self._build(first, envmap_enabled() if envmap is None else envmap)
+        except BaseException:
+            self.server.stop()
+            raise
+
+    def _build(self, first: Scenario, envmap: bool) -> None:
+        self._setup_look(envmap)
+        self.objects = PhysicalScene(self.server)
+        self.tree = TreeView(self.server)
+        self.wrench = WrenchView(self.server)
+        self.gui = SceneGui(self.server, self.post, self.builtins + list(self.uploaded))
+        self.gui.scenario.value = first.name
+
+        # Plan state (the writer thread's).
+        self.job = 0
+        self.plan: Plan | None = None
+        self.poses = np.zeros((0, 3))
+        self.labels = np.zeros(0, dtype=int)
+        self._step_cache: dict[int, dict] = {}
+        self._cost_t: list[float] = []
+        self._cost_v: list[float] = []
+        self._deadline: float | None = None
+        self._edit_time: float | None = None
+        self._playing = False
+        self._play_pos = 0.0
+        self._last_frame = 0.0
+        self._lock = threading.Lock()
+        self.status: dict[str, Any] = {"job": 0, "state": "idle", "found": None}
+        self._show_scenario(first)
+
+        self.worker = PlanWorker(lambda msg: self._events.put(("worker", msg)))
+        self._writer = threading.Thread(target=self._run, name="scene-writer", daemon=True)
+        self._writer.start()
+        self.post("plan", None)
+
+    def _setup_look(self, envmap: bool) -> None:
+        s = self.server
+        s.gui.configure_theme(control_width="medium", show_share_button=False, dark_mode=False)
+        if not envmap:
+            # No HDRI: light the scene ourselves (a key light from the viewer's side).
+            s.scene.configure_environment_map(None)
+            s.scene.add_light_ambient("/lights/ambient", intensity=1.2)
+            s.scene.add_light_hemisphere("/lights/sky", intensity=1.0)
+            s.scene.add_light_directional("/lights/key", intensity=1.6, position=(0.2, -1.0, 0.8))
+        s.scene.set_up_direction("+z")
+        s.scene.add_grid(
+            "/ground",
+            width=0.5,
+            height=0.16,
+            plane="xz",
+            cell_size=0.01,
+            section_size=0.05,
+            position=(0.0, 0.04, 0.0),
+            cell_color=(225, 225, 230),
+            section_color=(190, 190, 200),
+        )
+        cam = s.initial_camera
+        cam.position = (0.07, -0.4, 0.13)
+        cam.look_at = (0.07, 0.0, 0.0)
+        cam.up = (0.0, 0.0, 1.0)
+        cam.near = 0.002
+        cam.fov = math.radians(50)
+
+    # ---------------------------------------------------------------- public
+
+    def post(self, kind: str, payload: object = None) -> None:
+        """Queue an event for the writer thread (safe from any thread)."""
+        self._events.put((kind, payload))
+
+    def state(self) -> dict[str, Any]:
+        with self._lock:
+            out = dict(self.status)
+        spec = self.scenario.spec
+        out["scenario"] = {
+            "name": spec.name,
+            "finger_friction": spec.fingers.friction,
+            "grip_force": spec.fingers.grip_force,
+            "mass": spec.object.mass,
+            "goal": list(spec.goal),
+            "pushers": [{"name": p.name, "friction": p.friction} for p in spec.pushers],
+        }
+        out["viser_port"] = self.viser_port
+        out["clients"] = len(self.server.get_clients())
+        return out
+
+    def scenario_json(self) -> str:
+        return self.scenario.to_json()
+
+    def stop(self) -> None:
+        self._stopping = True
+        self.post("quit")
+        self._writer.join(3.0)
+        self.worker.close()
+        self.server.stop()
+
+    # ---------------------------------------------------------------- writer thread
+
+    def _run(self) -> None:
+        while not self._stopping:
+            now = time.perf_counter()
+            waits = [0.5]
+            if self._deadline is not None:
+                waits.append(self._deadline - now)
+            if self._playing:
+                waits.append(self._last_frame + FRAME_S - now)
+            try:
+                kind, payload = self._events.get(timeout=max(0.0, min(waits)))
+            except queue.Empty:
+                kind, payload = None, None
+            try:
+                if kind == "quit":
+                    return
+                if kind is not None:
+                    self._handle(kind, payload)
+                now = time.perf_counter()
+                if self._deadline is not None and now >= self._deadline:
+                    self._deadline = None
+                    self._start_plan()
+                if self._playing and now >= self._last_frame + FRAME_S:
+                    self._advance(now)
+            except Exception as exc:  # keep the scene alive, say what went wrong
+                import traceback
+
+                traceback.print_exc()
+                self._playing = False
+                self._error(f"{type(exc).__name__}: {exc}")
+
+    def _handle(self, kind: str, payload) -> None:
+        handler = getattr(self, f"_on_{kind}")
+        handler(payload)
+
+    # -- planning
+
+    def _schedule(self) -> None:
+        """A change: cancel the running plan now, re-plan after a quiet DEBOUNCE_S."""
+        self._edit_time = time.perf_counter()
+        if self.gui.auto.value:
+            self.worker.cancel()
+            self._deadline = self._edit_time + DEBOUNCE_S
+
+    def _on_plan(self, _payload) -> None:
+        self._deadline = None
+        if self._edit_time is None:
+            self._edit_time = time.perf_counter()
+        self._start_plan()
+
+    def _on_stop(self, _payload) -> None:
+        self._deadline = None
+        self.worker.cancel()
+        self._set_status(state="stopping")
+
+    def _start_plan(self) -> None:
+        overrides: dict[str, Any] = {}
+        self.job = self.worker.submit(
+            self.scenario_json(), overrides | {"first_plan": bool(self.gui.first_plan.value)}
+        )
+        self._clear_plan()
+        self._cost_t, self._cost_v = [], []
+        self.gui.cost_plot.visible = False
+        self.gui.progress.value = 0.0
+        self._set_status(
+            job=self.job,
+            state="planning",
+            found=None,
+            reason="",
+            planning_time_s=0.0,
+            nodes=1,
+            switch_overs=None,
+            best_cost=None,
+            requested_at=self._edit_time,
+            latency_s=None,
+        )
+        self._render_stats()
+
+    def _on_worker(self, msg) -> None:
+        kind, job, data = msg
+        if job != self.job:
+            return  # a superseded or cancelled job
+        if kind == "progress":
+            self._on_progress(data)
+        elif kind == "done":
+            self._on_done(Plan.model_validate_json(data))
+        elif kind == "error":
+            self._set_status(state="error", found=False, reason=str(data).splitlines()[-1])
+            self._render_stats()
+
+    def _on_progress(self, p: dict) -> None:
+        self.tree.add_edges(p["new_edges"], p["new_labels"])
+        limit = self.scenario.spec.planner.time_limit
+        self.gui.progress.value = 100.0 if p["done"] else min(99.0, 100.0 * p["elapsed"] / limit)
+        if p["best_cost"] is not None:
+            self._cost_t.append(p["elapsed"])
+            self._cost_v.append(p["best_cost"])
+            if len(self._cost_t) >= 2:
+                self.gui.cost_plot.data = (
+                    np.asarray(self._cost_t[-500:]),
+                    np.asarray(self._cost_v[-500:]),
+                )
+                self.gui.cost_plot.visible = True
+        self._set_status(
+            planning_time_s=p["elapsed"],
+            nodes=p["nodes"],
+            iterations=p["iteration"],
+            switch_overs=p["best_switch_overs"],
+            best_cost=p["best_cost"],
+        )
+        self._render_stats()
+
+    def _on_done(self, plan: Plan) -> None:
+        self.plan = plan
+        self.gui.progress.value = 100.0
+        if plan.history:
+            t = [h.time_s for h in plan.history] + [plan.planning_time_s]
+            c = [h.cost for h in plan.history] + [plan.history[-1].cost]
+            self.gui.cost_plot.data = (np.asarray(t), np.asarray(c))
+            self.gui.cost_plot.visible = True
+        stopped = plan.reason == "cancelled"
+        self._set_status(
+            state="finished" if not stopped else "stopped",
+            found=plan.found,
+            reason=plan.reason,
+            planning_time_s=plan.planning_time_s,
+            nodes=plan.tree_size,
+            iterations=plan.iterations,
+            switch_overs=plan.switch_overs if plan.found else None,
+            best_cost=plan.cost,
+            pushes=[p.pusher for p in plan.pushes],
+        )
+        if plan.found:
+            self._load_playback(plan)
+        self._render_stats()
+        with self._lock:
+            if self._edit_time is not None:
+                self.status["latency_s"] = time.perf_counter() - self._edit_time
+            self.status["finished_at"] = time.time()
+        self._edit_time = None
+
+    def _render_stats(self) -> None:
+        s = self.status
+        state = s.get("state", "idle")
+        if state == "finished":
+            head = f"**finished** — {'plan found' if s.get('found') else 'no plan'}"
+        elif state == "stopped":
+            head = f"**stopped** — {'plan found' if s.get('found') else 'no plan'}"
+        elif state == "error":
+            head = "**error**"
+        else:
+            head = f"**{state}…**"
+        sw = s.get("switch_overs")
+        cost = s.get("best_cost")
+        lines = [
+            f"{head} · job {s.get('job', 0)}",
+            "",
+            "| time | nodes | switch-overs | best cost |",
+            "|---:|---:|---:|---:|",
+            f"| {s.get('planning_time_s', 0.0):.2f} s | {s.get('nodes', 0)} | "
+            f"{'–' if sw is None else sw} | {'–' if cost is None else f'{cost:.3f}'} |",
+        ]
+        if s.get("pushes"):
+            lines += ["", "pushes: " + " → ".join(s["pushes"])]
+        if s.get("reason"):
+            lines += ["", f"stopped by: {s['reason']}"]
+        self.gui.stats.content = "\n".join(lines)
+
+    def _set_status(self, **kw) -> None:
+        with self._lock:
+            self.status.update(kw)
+
+    def _error(self, message: str) -> None:
+        self.gui.errors.content = f"⚠ {message}"
+
+    # -- editing the scenario
+
+    def _apply(self, changes: dict, *, rebuild: bool = True, goal_from_gizmo=False) -> bool:
+        try:
+            scenario = self.scenario.with_changes(**changes)
+        except Exception as exc:
+            errors = getattr(exc, "errors", None)
+            if callable(errors):
+                text = "; ".join(
+                    f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in errors()
+                )
+            else:
+                text = str(exc)
+            self._error(f"change refused — {text}")
+            return False
+        self.gui.errors.content = ""
+        self.scenario = scenario
+        self.model = StablePushModel(scenario)
+        if rebuild:
+            self._show_scenario(scenario, keep_gui=True, move_gizmo=not goal_from_gizmo)
+        self._schedule()
+        return True
+
+    def _on_edit(self, changes: dict) -> None:
+        self._apply(changes)
+
+    def _on_pusher_edit(self, payload) -> None:
+        i, changes = payload
+        pushers = self.scenario.spec.model_dump(mode="json")["pushers"]
+        pushers[i].update(changes)
+        self._apply({"pushers": pushers}, rebuild=True)
+
+    def _on_select(self, _name) -> None:
+        self.gui.show_selected(self.scenario, self.gui.selected_index(self.scenario))
+
+    def _on_pusher_move(self, _payload) -> None:
+        i = self.gui.selected_index(self.scenario)
+        geom = place_on_boundary(
+            self.scenario.profile, self.gui.position.value / 1e3, self.gui.length.value / 1e3
+        )
+        pushers = self.scenario.spec.model_dump(mode="json")["pushers"]
+        pushers[i].pop("segment", None)
+        pushers[i].pop("point", None)
+        pushers[i].update(geom)
+        self._apply({"pushers": pushers})
+
+    def _on_pusher_button(self, which: str) -> None:
+        pushers = self.scenario.spec.model_dump(mode="json")["pushers"]
+        if which == "Add":
+            names = {p["name"] for p in pushers}
+            k = len(pushers) + 1
+            while f"pusher{k}" in names:
+                k += 1
+            geom = place_on_boundary(
+                self.scenario.profile,
+                self.gui.position.value / 1e3,
+                max(self.gui.length.value, 0.0) / 1e3,
+            )
+            pushers.append({"name": f"pusher{k}", "friction": 0.5, **geom})
+            if self._apply({"pushers": pushers}, rebuild=False):
+                self._show_scenario(self.scenario, selected=len(pushers) - 1)
+        elif which == "Remove":
+            if len(pushers) <= 1:
+                self._error("a scenario needs at least one pusher")
+                return
+            pushers.pop(self.gui.selected_index(self.scenario))
+            if self._apply({"pushers": pushers}, rebuild=False):
+                self._show_scenario(self.scenario)
+
+    def _on_goal_fields(self, _payload) -> None:
+        self._apply({"goal": self.gui.goal_from_fields()}, rebuild=False)
+        self.objects.set_goal(self.scenario.goal)
+        self._setup_tree(self.scenario)
+
+    def _on_goal_drag(self, handle) -> None:
+        x, _, z = (float(v) for v in handle.position)
+        goal = [x, z, theta_of(handle.wxyz)]
+        if self._apply({"goal": goal}, rebuild=False):
+            self.gui.set_goal(goal)
+            self._setup_tree(self.scenario)
+
+    def _on_load(self, name: str) -> None:
+        try:
+            scenario = self.uploaded.get(name) or load_scenario(name)
+        except (ScenarioError, FileNotFoundError) as exc:
+            self._error(str(exc))
+            return
+        self.gui.errors.content = ""
+        self.scenario = scenario
+        self.model = StablePushModel(scenario)
+        self._show_scenario(scenario)
+        self._schedule()
+
+    def _on_upload(self, uploaded) -> None:
+        try:
+            scenario = parse_scenario(uploaded.content.decode("utf-8"), source=uploaded.name)
+        except ScenarioError as exc:
+            self._error("upload refused:\n\n" + "\n".join(f"- `{f}`: {r}" for f, r in exc.errors))
+            return
+        except UnicodeDecodeError:
+            self._error("upload refused: not UTF-8 text")
+            return
+        name = scenario.name
+        if name in self.builtins:
+            name = f"{name} (uploaded)"
+        self.uploaded[name] = scenario
+        self.gui.scenario.options = tuple(self.builtins + list(self.uploaded))
+        self.gui.scenario.value = name
+        self._on_load(name)
+
+    def _on_download(self, client) -> None:
+        if client is not None:
+            client.send_file_download(
+                f"{self.scenario.name}.json", self.scenario_json().encode("utf-8")
+            )
+
+    def _on_view(self, _payload) -> None:
+        self.tree.frame.visible = bool(self.gui.show_tree.value)
+        self.wrench.frame.visible = bool(self.gui.show_wrench.value)
+        self._show_step(int(self.gui.step.value))
+
+    def _show_scenario(
+        self, scenario: Scenario, *, keep_gui: bool = False, move_gizmo=True, selected=None
+    ) -> None:
+        """Rebuild the physical scene and views for a scenario; the GUI follows unless
+        ``keep_gui`` (the change came from the GUI itself)."""
+        with self.server.atomic():
+            first = self.objects.goal_controls is None
+            self.objects.build(scenario)
+            if first:
+                self.objects.goal_controls.on_update(self._gizmo_callback)
+            elif move_gizmo:
+                self.objects.set_goal(scenario.goal)
+            self._setup_tree(scenario)
+            self.wrench.clear()
+        if not keep_gui:
+            sel = self.gui.selected_index(scenario) if selected is None else selected
+            self.gui.load(scenario, sel)
+        self._clear_plan()
+
+    def _gizmo_callback(self, event) -> None:
+        if event.client is not None:
+            self.post("goal_drag", event.target)
+
+    def _setup_tree(self, scenario: Scenario) -> None:
+        low, high = default_bounds(scenario)
+        self.tree.setup(
+            scenario.rho, scenario.start, scenario.goal, low, high, scenario.pusher_names
+        )
+
+    # -- playback
+
+    def _clear_plan(self) -> None:
+        self._playing = False
+        self.poses = np.zeros((0, 3))
+        self.labels = np.zeros(0, dtype=int)
+        self._step_cache = {}
+        self.gui.step.disabled = True
+        self.gui.play.disabled = True
+        self.gui.play.label = "Play"
+        self.gui.step_info.content = ""
+        self.objects.set_pose(self.scenario.start)
+        self.objects.highlight(None)
+        self.objects.show_trace(self.scenario, self.poses, self.labels)
+        self.objects.show_forces(self.scenario, np.zeros((0, 2, 3)), [], [])
+        self.tree.clear()
+        self.wrench.clear()
+
+    def _load_playback(self, plan: Plan) -> None:
+        index = {n: i for i, n in enumerate(self.scenario.pusher_names)}
+        poses: list = []
+        steps: list[int] = []  # steps[j]: the pusher that moves pose j to pose j + 1
+        for push in plan.pushes:
+            lab = index.get(push.pusher, 0)
+            new = push.poses if not poses else push.poses[1:]
+            poses.extend(new)
+            steps.extend([lab] * (len(push.poses) - 1))
+        self.poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        steps_arr = np.asarray(steps, dtype=int)
+        self.labels = np.concatenate([steps_arr, steps_arr[-1:]]) if len(steps) else steps_arr
+        self._step_cache = {}
+        n = len(self.poses)
+        self.objects.show_trace(self.scenario, self.poses, self.labels[:-1])
+        self.tree.show_path(self.poses, self.labels[:-1])
+        if n < 2:
+            return
+        self.gui.step.max = n - 1
+        self.gui.step.disabled = False
+        self.gui.play.disabled = False
+        if self.gui.autoplay.value:
+            self.gui.step.value = 0
+            self._show_step(0)
+            self._play_pos = 0.0
+            self._playing = True
+            self._last_frame = time.perf_counter()
+            self.gui.play.label = "Pause"
+        else:
+            self.gui.step.value = n - 1
+            self._show_step(n - 1)
+
+    def _on_play(self, _payload) -> None:
+        n = len(self.poses)
+        if n < 2:
+            return
+        self._playing = not self._playing
+        if self._playing:
+            if int(self.gui.step.value) >= n - 1:
+                self.gui.step.value = 0
+            self._play_pos = float(self.gui.step.value)
+            self._last_frame = time.perf_counter()
+        self.gui.play.label = "Pause" if self._playing else "Play"
+
+    def _advance(self, now: float) -> None:
+        n = len(self.poses)
+        self._play_pos += max(1.0, n / (PLAYBACK_S / FRAME_S)) * (now - self._last_frame) / FRAME_S
+        self._last_frame = now
+        j = min(int(self._play_pos), n - 1)
+        self.gui.step.value = j
+        self._show_step(j)
+        if j >= n - 1:
+            self._playing = False
+            self.gui.play.label = "Play"
+
+    def _on_step(self, j) -> None:
+        self._playing = False
+        self.gui.play.label = "Play"
+        self._show_step(int(j))
+
+    def _step_data(self, j: int) -> dict:
+        if j in self._step_cache:
+            return self._step_cache[j]
+        n = len(self.poses)
+        q = self.poses[j]
+        dq = self.poses[j + 1] - q if j + 1 < n else q - self.poses[j - 1]
+        qa = q if j + 1 < n else self.poses[j - 1]
+        lab = int(self.labels[j])
+        check = self.model.check(qa, dq)
+        verdict = check.pushers[lab]
+        rho = self.scenario.rho
+        mw = np.asarray(check.motion_wrench)
+        required = -mw * np.array([1.0, 1.0, 1.0 / rho])
+        witness = (
+            None
+            if verdict.wrench is None
+            else np.asarray(verdict.wrench) * np.array([1.0, 1.0, 1.0 / rho])
+        )
+        data = {
+            "q": q,
+            "label": lab,
+            "check": check,
+            "verdict": verdict,
+            "required": required,
+            "witness": witness,
+        }
+        self._step_cache[j] = data
+        return data
+
+    def _show_step(self, j: int) -> None:
+        if len(self.poses) < 2:
+            return
+        j = int(np.clip(j, 0, len(self.poses) - 1))
+        d = self._step_data(j)
+        q, lab, check, verdict = d["q"], d["label"], d["check"], d["verdict"]
+        spec = self.scenario.spec
+        with self.server.atomic():
+            self.objects.set_pose(q)
+            self.objects.highlight(lab)
+            self.tree.show_marker(q)
+            if self.gui.show_forces.value:
+                self._show_forces(q, lab, check, verdict)
+            else:
+                self.objects.show_forces(self.scenario, np.zeros((0, 2, 3)), [], [])
+            if self.gui.show_wrench.value:
+                ref = self.scenario.mass * spec.gravity + 2 * spec.fingers.friction * (
+                    spec.fingers.grip_force
+                )
+                self.wrench.show(
+                    lab,
+                    self.model.cones[lab].rays,
+                    d["required"],
+                    d["witness"],
+                    verdict.stable,
+                    WRENCH_SIZE / max(ref, 1e-9),
+                )
+        stick = int(check.sticking.sum())
+        margin = verdict.margin
+        self.gui.step_info.content = (
+            f"step {j} / {len(self.poses) - 1} · pose ({q[0] * 1e3:.1f} mm, "
+            f"{q[1] * 1e3:.1f} mm, {math.degrees(q[2]):.1f}°)\n\n"
+            f"pusher **{verdict.name}**: {'stable' if verdict.stable else 'NOT stable'}"
+            f", friction margin {margin:+.2f}\n\n"
+            f"finger points: {stick} stick, {len(check.sticking) - stick} slide"
+        )
+
+    def _show_forces(self, q, lab, check, verdict) -> None:
+        scenario = self.scenario
+        spec = scenario.spec
+        k = self.objects.force_scale
+        t = spec.object.thickness
+        y_front = -t / 2 - 4e-3
+        arrows, colors = [], []
+        if verdict.wrench is not None:
+            shape = pusher_shapes(scenario)[lab]
+            fx, fz, ty = verdict.wrench
+            f = np.array([fx, fz])
+            p = _application_point(shape.points, scenario.com, f, ty)
+            tip = geometry.to_gripper(q, p[None])[0]
+            force = geometry.rotation(q[2]) @ f
+            arrows.append([xyz(tip - force * k, y_front)[0], xyz(tip, y_front)[0]])
+            colors.append(pusher_color(lab))
+        mu_n = spec.fingers.friction * self.model.fingers.normal_force
+        slip = check.slip_velocity
+        speed = np.linalg.norm(slip, axis=1)
+        pts = check.finger_points
+        for i in np.flatnonzero(~check.sticking & (speed > 0)):
+            fr = -mu_n * slip[i] / speed[i]
+            arrows.append([xyz(pts[i], y_front)[0], xyz(pts[i] + fr * k, y_front)[0]])
+            colors.append(FRICTION_COLOR)
+        com = geometry.to_gripper(q, scenario.com[None])[0]
+        weight = scenario.mass * spec.gravity
+        arrows.append([xyz(com, y_front)[0], xyz(com + np.array([0.0, -weight * k]), y_front)[0]])
+        colors.append(GRAVITY_COLOR)
+        self.objects.show_forces(
+            scenario, np.asarray(arrows, dtype=np.float32), colors, pts[check.sticking]
+        )
+
+
+def _application_point(points: np.ndarray, com: np.ndarray, f: np.ndarray, ty: float):
+    """Where on the pusher (segment or point, object frame) the force f gives torque ty
+    about the COM (clamped to the pusher)."""
+    if len(points) < 2:
+        return points[0]
+    a, b = points[0] - com, points[-1] - com
+    ta, tb = geometry.cross2(a, f), geometry.cross2(b, f)
+    s = 0.5 if abs(tb - ta) < 1e-12 else float(np.clip((ty - ta) / (tb - ta), 0.0, 1.0))
+    return points[0] + s * (points[-1] - points[0])
+
+
+# ---------------------------------------------------------------- FastAPI side
+
+router = APIRouter()
+
+
+def _scene(request_or_ws) -> LiveScene | None:
+    return getattr(request_or_ws.app.state, "scene", None)
+
+
+@router.get("/scene", include_in_schema=False)
+def scene_redirect() -> RedirectResponse:
+    return RedirectResponse("/scene/")
+
+
+@router.get("/scene/", response_class=HTMLResponse, include_in_schema=False)
+def scene_page(request: Request):
+    if _scene(request) is None:
+        return HTMLResponse("<p>The scene is not running (started with --no-scene).</p>", 503)
+    return FileResponse(VISER_INDEX, media_type="text/html")
+
+
+@router.get("/scene/state", tags=["scene"], summary="State of the live scene")
+def scene_state(request: Request):
+    """The live scene's current scenario and the state of its latest plan (``job``,
+    ``state`` idle/planning/finished/stopped/error, ``found``, ``planning_time_s``,
+    ``nodes``, ``switch_overs``, ``best_cost``, ``latency_s`` from the last edit to the
+    re-planned scene)."""
+    scene = _scene(request)
+    if scene is None:
+        return JSONResponse({"detail": "the scene is not running"}, 503)
+    return scene.state()
+
+
+@router.get("/scene/scenario.json", tags=["scene"], summary="The scene's edited scenario")
+def scene_scenario(request: Request):
+    scene = _scene(request)
+    if scene is None:
+        return JSONResponse({"detail": "the scene is not running"}, 503)
+    return JSONResponse(scene.scenario.spec.model_dump(mode="json"))
+
+
+@router.websocket("/scene")
+@router.websocket("/scene/")
+async def scene_socket(ws: WebSocket) -> None:
+    """Relay the viser client's websocket to the internal viser port."""
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import ConnectionClosed
+
+    scene = _scene(ws)
+    if scene is None:
+        await ws.close(code=1013)
+        return
+    host = "127.0.0.1" if scene.host in ("", "0.0.0.0", "::", "localhost") else scene.host
+    if ":" in host:
+        host = f"[{host}]"
+    protocols = list(ws.scope.get("subprotocols") or [])
+    try:
+        upstream = await connect(
+            f"ws://{host}:{scene.viser_port}",
+            subprotocols=protocols or None,
+            max_size=None,
+            open_timeout=10,
+        )
+    except (OSError, TimeoutError):
+        await ws.close(code=1011)
+        return
+    await ws.accept(subprotocol=upstream.subprotocol)
+
+    async def down() -> None:
+        async for message in upstream:
+            if isinstance(message, bytes):
+                await ws.send_bytes(message)
+            else:
+                await ws.send_text(message)
+
+    async def up() -> None:
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            if message.get("bytes") is not None:
+                await upstream.send(message["bytes"])
+            elif message.get("text") is not None:
+                await upstream.send(message["text"])
+
+    tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    except (WebSocketDisconnect, ConnectionClosed):
+        pass
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(BaseException):
+                await t
+        await upstream.close()
+        with contextlib.suppress(Exception):
+            await ws.close()
+
+
+@contextlib.asynccontextmanager
+async def scene_lifespan(app, host: str = "127.0.0.1", scenario=None, port: int | None = None):
+    """Run a :class:`LiveScene` for the app's lifetime, on ``app.state.scene``.
+
+    ``port``: the internal viser port (``PREPUSH_SCENE_PORT``, else an ephemeral one);
+    users reach the scene through ``/scene/`` on the app's own address.
+    """
+    if port is None:
+        port = int(os.environ.get("PREPUSH_SCENE_PORT", "0"))
+    scene = await asyncio.to_thread(LiveScene, host=host, port=port, scenario=scenario)
+    app.state.scene = scene
+    try:
+        yield scene
+    finally:
+        app.state.scene = None
+        await asyncio.to_thread(scene.stop)
+
+
+def landing_page() -> FileResponse:
+    return FileResponse(WEB_DIR / "index.html", media_type="text/html")
+
+
+__all__ = ["LiveScene", "landing_page", "router", "scene_lifespan"]

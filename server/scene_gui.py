@@ -1,0 +1,214 @@
+"""The scene's GUI panel: inputs post events to the scene's writer thread, which owns every
+handle. Values set by the server (loading a scenario) fire callbacks with ``client=None``;
+those are ignored, so only a person's changes re-plan."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from planner.scenario import Scenario
+from server.scene_objects import arc_position, perimeter, pusher_shapes
+
+Post = Callable[[str, object], None]
+
+
+def _user(post: Post, kind: str, make=lambda e: e.target.value):
+    """A callback that posts ``(kind, make(event))`` for changes a person made."""
+
+    def cb(event) -> None:
+        if event.client is not None:
+            post(kind, make(event))
+
+    return cb
+
+
+class SceneGui:
+    def __init__(self, server: viser.ViserServer, post: Post, builtins: list[str]):
+        self.server = server
+        self.post = post
+        gui = server.gui
+        self.pusher_sliders: list = []
+        self._pusher_handles: list = []
+
+        with gui.add_folder("Scenario"):
+            self.scenario = gui.add_dropdown("Scenario", tuple(builtins), initial_value=builtins[0])
+            self.scenario.on_update(_user(post, "load"))
+            self.upload = gui.add_upload_button(
+                "Upload scenario JSON", icon=viser.Icon.UPLOAD, mime_type="application/json"
+            )
+            self.upload.on_upload(_user(post, "upload"))
+            self.download = gui.add_button("Download edited JSON", icon=viser.Icon.DOWNLOAD)
+            self.download.on_click(lambda e: post("download", e.client))
+            self.errors = gui.add_markdown("")
+
+        with gui.add_folder("Grasp"):
+            self.finger_friction = gui.add_slider(
+                "Finger friction μ", min=0.0, max=1.5, step=0.01, initial_value=0.5
+            )
+            self.finger_friction.on_update(
+                _user(post, "edit", lambda e: {"fingers": {"friction": e.target.value}})
+            )
+            self.grip = gui.add_slider(
+                "Grip force (N)", min=0.5, max=40.0, step=0.1, initial_value=9.0
+            )
+            self.grip.on_update(
+                _user(post, "edit", lambda e: {"fingers": {"grip_force": e.target.value}})
+            )
+            self.mass = gui.add_number("Mass (g)", initial_value=200.0, min=1.0, step=1.0)
+            self.mass.on_update(
+                _user(post, "edit", lambda e: {"object": {"mass": e.target.value / 1e3}})
+            )
+
+        with gui.add_folder("Pushers") as self.pusher_folder:
+            self.pusher_list = gui.add_folder("Friction", expand_by_default=True)
+            self.selected = gui.add_dropdown("Edit pusher", ("-",))
+            self.selected.on_update(_user(post, "select"))
+            self.position = gui.add_slider(
+                "Along boundary (mm)", min=0.0, max=100.0, step=0.5, initial_value=0.0
+            )
+            self.position.on_update(_user(post, "pusher_move", lambda e: None))
+            self.length = gui.add_number("Length (mm, 0 = point)", initial_value=10.0, min=0.0)
+            self.length.on_update(_user(post, "pusher_move", lambda e: None))
+            self.add_remove = gui.add_button_group("Pusher", ("Add", "Remove"))
+            self.add_remove.on_click(_user(post, "pusher_button"))
+
+        with gui.add_folder("Goal"):
+            self.goal_x = gui.add_number("Goal x (mm)", initial_value=0.0, step=0.5)
+            self.goal_z = gui.add_number("Goal z (mm)", initial_value=0.0, step=0.5)
+            self.goal_t = gui.add_number("Goal θ (deg)", initial_value=0.0, step=1.0)
+            for h in (self.goal_x, self.goal_z, self.goal_t):
+                h.on_update(_user(post, "goal_fields", lambda e: None))
+            gui.add_markdown("Drag the green ghost's gizmo: X, Z and rotation about Y.")
+
+        with gui.add_folder("Planner"):
+            self.seed = gui.add_number("Seed", initial_value=0, min=0, step=1)
+            self.seed.on_update(
+                _user(post, "edit", lambda e: {"planner": {"seed": int(e.target.value)}})
+            )
+            self.time_limit = gui.add_slider(
+                "Time budget (s)", min=0.1, max=20.0, step=0.1, initial_value=5.0
+            )
+            self.time_limit.on_update(
+                _user(post, "edit", lambda e: {"planner": {"time_limit": e.target.value}})
+            )
+            self.margin = gui.add_slider(
+                "Robustness margin", min=0.0, max=0.9, step=0.01, initial_value=0.0
+            )
+            self.margin.on_update(
+                _user(post, "edit", lambda e: {"planner": {"margin": e.target.value}})
+            )
+            self.switch_overs = gui.add_number("Max switch-overs", initial_value=0, min=0, step=1)
+            self.switch_overs.on_update(
+                _user(
+                    post,
+                    "edit",
+                    lambda e: {"planner": {"max_switch_overs": int(e.target.value)}},
+                )
+            )
+            self.first_plan = gui.add_checkbox(
+                "Stop at first plan",
+                initial_value=True,
+                hint="Live tuning: return as soon as any plan reaches the goal.",
+            )
+            self.auto = gui.add_checkbox(
+                "Re-plan on change",
+                initial_value=True,
+                hint="Re-plan 0.2 s after the last change, cancelling the running plan.",
+            )
+            self.plan = gui.add_button("Plan", icon=viser.Icon.PLAYER_PLAY, color="green")
+            self.plan.on_click(lambda e: post("plan", None))
+            self.stop = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP, color="red")
+            self.stop.on_click(lambda e: post("stop", None))
+            self.progress = gui.add_progress_bar(0.0, animated=False)
+            self.stats = gui.add_markdown("**idle**")
+            self.cost_plot = gui.add_uplot(
+                data=(np.array([0.0, 1.0]), np.array([np.nan, np.nan])),
+                series=(
+                    {"label": "time (s)"},
+                    {"label": "best cost", "stroke": "#1f77b4", "width": 2},
+                ),
+                title="best cost vs time",
+                aspect=2.0,
+                visible=False,
+            )
+
+        with gui.add_folder("Playback"):
+            self.step = gui.add_slider("Step", min=0, max=1, step=1, initial_value=0, disabled=True)
+            self.step.on_update(_user(post, "step"))
+            self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, disabled=True)
+            self.play.on_click(lambda e: post("play", None))
+            self.autoplay = gui.add_checkbox("Play new plans", initial_value=True)
+            self.step_info = gui.add_markdown("")
+
+        with gui.add_folder("View", expand_by_default=False):
+            self.show_tree = gui.add_checkbox("Tree (C-space)", initial_value=True)
+            self.show_tree.on_update(_user(post, "view"))
+            self.show_wrench = gui.add_checkbox("Wrench space", initial_value=True)
+            self.show_wrench.on_update(_user(post, "view"))
+            self.show_forces = gui.add_checkbox("Force arrows", initial_value=True)
+            self.show_forces.on_update(_user(post, "view"))
+
+    # ---------------------------------------------------------------- from a scenario
+
+    def load(self, scenario: Scenario, selected: int = 0) -> None:
+        """Show a scenario's values (server-side sets: they do not re-plan)."""
+        spec = scenario.spec
+        self.finger_friction.value = spec.fingers.friction
+        self.grip.value = spec.fingers.grip_force
+        self.mass.value = round(spec.object.mass * 1e3, 3)
+        p = spec.planner
+        self.seed.value = p.seed
+        self.time_limit.value = min(max(p.time_limit, 0.1), 20.0)
+        self.margin.value = p.margin
+        self.switch_overs.value = p.max_switch_overs
+        self.set_goal(spec.goal)
+        self.rebuild_pushers(scenario, selected)
+
+    def set_goal(self, goal) -> None:
+        self.goal_x.value = round(goal[0] * 1e3, 2)
+        self.goal_z.value = round(goal[1] * 1e3, 2)
+        self.goal_t.value = round(math.degrees(goal[2]), 2)
+
+    def goal_from_fields(self) -> list[float]:
+        return [
+            self.goal_x.value / 1e3,
+            self.goal_z.value / 1e3,
+            math.radians(self.goal_t.value),
+        ]
+
+    def rebuild_pushers(self, scenario: Scenario, selected: int = 0) -> None:
+        for h in self.pusher_sliders:
+            h.remove()
+        self.pusher_sliders = []
+        with self.pusher_list:
+            for i, p in enumerate(scenario.spec.pushers):
+                s = self.server.gui.add_slider(
+                    f"μ {p.name}", min=0.0, max=1.5, step=0.01, initial_value=p.friction
+                )
+                s.on_update(
+                    _user(
+                        self.post,
+                        "pusher_edit",
+                        lambda e, i=i: (i, {"friction": e.target.value}),
+                    )
+                )
+                self.pusher_sliders.append(s)
+        names = tuple(scenario.pusher_names)
+        selected = min(selected, len(names) - 1)
+        self.selected.options = names
+        self.selected.value = names[selected]
+        self.show_selected(scenario, selected)
+
+    def show_selected(self, scenario: Scenario, index: int) -> None:
+        shape = pusher_shapes(scenario)[index]
+        self.position.max = round(perimeter(scenario.profile) * 1e3, 1)
+        self.position.value = round(arc_position(scenario.profile, shape.center) * 1e3, 1)
+        self.length.value = round(shape.length * 1e3, 2)
+
+    def selected_index(self, scenario: Scenario) -> int:
+        names = scenario.pusher_names
+        return names.index(self.selected.value) if self.selected.value in names else 0

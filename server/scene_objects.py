@@ -1,0 +1,488 @@
+"""The physical side of the live scene: object, fingers, pushers, start and goal, forces.
+
+The grasp plane (gripper-frame X, Z) is viser's XZ plane (y = 0); the fingers squeeze along
+Y, so a camera looking along +Y sees the paper's side view. A pose ``q = (x, z, theta)`` is
+a rotation about +Y, which in viser is the quaternion ``(cos t/2, 0, sin t/2, 0)``.
+Everything is in metres; only labels speak mm and degrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+import viser
+
+from planner import geometry
+from planner.scenario import Scenario, ScenarioSpec
+
+# One colour per pusher index (RGB 0-255), cycled.
+PALETTE = np.array(
+    [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (23, 190, 207),
+    ],
+    dtype=np.uint8,
+)
+OBJECT_COLOR = (176, 184, 196)
+GOAL_COLOR = (60, 200, 90)
+FINGER_COLOR = (150, 155, 170)
+PAD_COLOR = (200, 160, 60)
+FRICTION_COLOR = (230, 60, 60)
+STICK_COLOR = (255, 200, 0)
+GRAVITY_COLOR = (120, 120, 120)
+
+
+def pusher_color(i: int) -> tuple[int, int, int]:
+    r, g, b = PALETTE[i % len(PALETTE)]
+    return int(r), int(g), int(b)
+
+
+def wxyz(theta: float) -> tuple[float, float, float, float]:
+    """Quaternion of a rotation by theta about +Y (DESIGN.md §1)."""
+    return (math.cos(theta / 2), 0.0, math.sin(theta / 2), 0.0)
+
+
+def theta_of(quat) -> float:
+    """The rotation about +Y closest to a quaternion (w, x, y, z)."""
+    w, x, y, z = (float(v) for v in quat)
+    # Rotate the x axis and read its angle in XZ: R e_x = (c, ., -s) for a Y rotation.
+    rx = 1 - 2 * (y * y + z * z)
+    rz = 2 * (x * z - w * y)
+    return math.atan2(-rz, rx)
+
+
+def xyz(p2: np.ndarray, y: float = 0.0) -> np.ndarray:
+    """(N, 2) grasp-plane points (x, z) to (N, 3) viser points (x, y, z)."""
+    p2 = np.atleast_2d(p2)
+    return np.stack([p2[:, 0], np.full(len(p2), y), p2[:, 1]], axis=1)
+
+
+# ---------------------------------------------------------------- meshes
+
+
+def triangulate(polygon: np.ndarray) -> np.ndarray:
+    """Ear-clipping triangulation (T, 3) of a simple CCW polygon (N, 2)."""
+    idx = list(range(len(polygon)))
+    tris: list[tuple[int, int, int]] = []
+    guard = 0
+    while len(idx) > 3 and guard < 10 * len(polygon) ** 2:
+        guard += 1
+        n = len(idx)
+        for k in range(n):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % n]
+            a, b, c = polygon[i0], polygon[i1], polygon[i2]
+            if geometry.cross2(b - a, c - b) * -1 <= 1e-15:  # reflex or flat (CCW: convex > 0)
+                continue
+            others = [j for j in idx if j not in (i0, i1, i2)]
+            if others and _any_in_triangle(polygon[others], a, b, c):
+                continue
+            tris.append((i0, i1, i2))
+            idx.pop(k)
+            break
+        else:  # numerically stuck: fan the rest
+            break
+    for k in range(1, len(idx) - 1):
+        tris.append((idx[0], idx[k], idx[k + 1]))
+    return np.asarray(tris, dtype=np.int64)
+
+
+def _any_in_triangle(p: np.ndarray, a, b, c) -> bool:
+    def side(u, v):
+        return (v[0] - u[0]) * (p[:, 1] - u[1]) - (v[1] - u[1]) * (p[:, 0] - u[0])
+
+    s1, s2, s3 = side(a, b), side(b, c), side(c, a)
+    return bool(np.any((s1 >= 0) & (s2 >= 0) & (s3 >= 0)))
+
+
+def prism_mesh(profile: np.ndarray, thickness: float) -> trimesh.Trimesh:
+    """The profile (N, 2) in XZ extruded along Y over [-thickness/2, thickness/2]."""
+    profile = geometry.counter_clockwise(np.asarray(profile, dtype=float))
+    n = len(profile)
+    # geometry's CCW is in (x, z) with z up; cross2 uses rz*fx - rx*fz, so a CCW polygon
+    # gives cross2(b - a, c - b) < 0 at convex corners, which triangulate() expects.
+    tris = triangulate(profile)
+    h = thickness / 2
+    verts = np.concatenate([xyz(profile, -h), xyz(profile, h)])
+    front = tris[:, ::-1]  # the y = -h cap faces -Y
+    back = tris + n
+    sides = []
+    for i in range(n):
+        j = (i + 1) % n
+        sides += [(i, j, j + n), (i, j + n, i + n)]
+    faces = np.concatenate([front, back, np.asarray(sides)])
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    trimesh.repair.fix_normals(mesh)
+    return mesh
+
+
+def outline_segments(profile: np.ndarray, y: float) -> np.ndarray:
+    """(N, 2, 3) segments of a closed polygon (N, 2), at depth y."""
+    p = xyz(profile, y)
+    return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
+
+
+# ---------------------------------------------------------------- pusher geometry
+
+
+@dataclass(frozen=True)
+class PusherShape:
+    """A pusher in the object frame: contact points, inward normal, tangent."""
+
+    name: str
+    points: np.ndarray  # (k, 2)
+    normal: np.ndarray  # (2,)
+    tangent: np.ndarray  # (2,)
+    friction: float
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.points.mean(axis=0)
+
+    @property
+    def length(self) -> float:
+        return float(np.linalg.norm(self.points[-1] - self.points[0]))
+
+
+def pusher_shapes(scenario: Scenario) -> list[PusherShape]:
+    from planner.contacts import pusher_contacts
+
+    out = []
+    for spec in scenario.spec.pushers:
+        c = pusher_contacts(spec, scenario.profile)
+        out.append(PusherShape(c.name, c.points, c.normals[0], c.tangents[0], c.friction))
+    return out
+
+
+def perimeter(profile: np.ndarray) -> float:
+    return float(np.linalg.norm(np.roll(profile, -1, axis=0) - profile, axis=1).sum())
+
+
+def arc_position(profile: np.ndarray, point: np.ndarray) -> float:
+    """Arc length from vertex 0 (CCW) to the boundary point nearest ``point``."""
+    best, best_s, s = math.inf, 0.0, 0.0
+    for i in range(len(profile)):
+        a, b = profile[i], profile[(i + 1) % len(profile)]
+        ab = b - a
+        length = float(np.linalg.norm(ab))
+        u = float(np.clip(np.dot(point - a, ab) / max(length**2, 1e-18), 0.0, 1.0))
+        d = float(np.linalg.norm(a + u * ab - point))
+        if d < best:
+            best, best_s = d, s + u * length
+        s += length
+    return best_s
+
+
+def place_on_boundary(profile: np.ndarray, s: float, length: float) -> dict:
+    """A pusher geometry (``segment`` or ``point``) centred at arc length ``s`` along the
+    CCW boundary, kept on one edge (shortened to fit the edge when it is too long)."""
+    total = perimeter(profile)
+    s = float(s) % total
+    n = len(profile)
+    for i in range(n):
+        a, b = profile[i], profile[(i + 1) % n]
+        edge = float(np.linalg.norm(b - a))
+        if s <= edge or i == n - 1:
+            t = (b - a) / edge
+            if length <= 1e-6:
+                p = a + min(max(s, 0.0), edge) * t
+                return {"point": [float(p[0]), float(p[1])]}
+            half = min(length, edge) / 2
+            mid = min(max(s, half), edge - half)
+            p0, p1 = a + (mid - half) * t, a + (mid + half) * t
+            return {"segment": [[float(p0[0]), float(p0[1])], [float(p1[0]), float(p1[1])]]}
+        s -= edge
+    raise AssertionError("unreachable")
+
+
+# ---------------------------------------------------------------- the scene
+
+
+class PhysicalScene:
+    """Scene nodes for the gripper, the object and its pushers, start, goal and forces."""
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        self.scene = server.scene
+        self.handles: list = []
+        self.object_frame = None
+        self.pusher_nodes: list[list] = []
+        self.goal_controls = None
+        self.force_handle = None
+        self.stick_handle = None
+        self.trace_handle = None
+        self.force_scale = 3e-3
+
+    # -- building
+
+    def clear(self) -> None:
+        for h in self.handles:
+            h.remove()
+        self.handles.clear()
+        self.pusher_nodes = []
+        self.force_handle = self.stick_handle = self.trace_handle = None
+
+    def _drop(self, handle) -> None:
+        # handles compare by value (numpy fields): find this one by identity
+        handle.remove()
+        self.handles = [h for h in self.handles if h is not handle]
+
+    def _keep(self, handle):
+        self.handles.append(handle)
+        return handle
+
+    def build(self, scenario: Scenario) -> None:
+        """(Re)create every node for a scenario; keeps the goal gizmo if it exists."""
+        self.clear()
+        spec = scenario.spec
+        t = spec.object.thickness
+        profile = scenario.profile
+        self._add_fingers(spec)
+        mesh = prism_mesh(profile, t)
+        # Start pose outline and the object itself.
+        self._keep(
+            self.scene.add_line_segments(
+                "/start",
+                outline_segments(profile, -t / 2 - 1e-3),
+                (110, 110, 110),
+                thickness=1.5,
+                thickness_units="screen",
+                position=xyz(scenario.start[:2])[0],
+                wxyz=wxyz(scenario.start[2]),
+            )
+        )
+        self.object_frame = self._keep(
+            self.scene.add_frame(
+                "/object",
+                show_axes=False,
+                position=xyz(scenario.start[:2])[0],
+                wxyz=wxyz(scenario.start[2]),
+            )
+        )
+        self._keep(
+            self.scene.add_mesh_simple(
+                "/object/body",
+                mesh.vertices,
+                mesh.faces,
+                color=OBJECT_COLOR,
+                flat_shading=True,
+            )
+        )
+        self._keep(
+            self.scene.add_line_segments(
+                "/object/edges",
+                np.concatenate(
+                    [outline_segments(profile, -t / 2 - 2e-4), outline_segments(profile, t / 2)]
+                ),
+                (40, 40, 50),
+                thickness=2.0,
+                thickness_units="screen",
+            )
+        )
+        self._keep(
+            self.scene.add_icosphere(
+                "/object/com",
+                radius=1.2e-3,
+                color=(20, 20, 20),
+                position=xyz(scenario.com, -t / 2 - 1.5e-3)[0],
+            )
+        )
+        self._add_pushers(scenario)
+        self._add_goal(scenario, mesh, profile, t)
+        weight = scenario.mass * spec.gravity
+        ref = weight + 2 * spec.fingers.friction * spec.fingers.grip_force
+        self.force_scale = 0.035 / max(ref, 1e-6)
+
+    def _add_fingers(self, spec: ScenarioSpec) -> None:
+        f = spec.fingers
+        t = spec.object.thickness
+        pad = 3e-3
+        body_w = 2 * f.radius + 8e-3
+        body_h = 0.07
+        for side, sign in (("near", -1.0), ("far", 1.0)):
+            y_pad = sign * (t / 2 + pad / 2)
+            self._keep(
+                self.scene.add_cylinder(
+                    f"/gripper/{side}/pad",
+                    radius=f.radius,
+                    height=pad,
+                    color=PAD_COLOR,
+                    opacity=0.55 if side == "near" else 1.0,
+                    # viser cylinders run along their local Z; turn Z onto Y.
+                    wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0),
+                    position=(f.center[0], y_pad, f.center[1]),
+                )
+            )
+            self._keep(
+                self.scene.add_box(
+                    f"/gripper/{side}/finger",
+                    color=FINGER_COLOR,
+                    dimensions=(body_w, 6e-3, body_h),
+                    opacity=0.2 if side == "near" else 0.6,
+                    position=(
+                        f.center[0],
+                        sign * (t / 2 + pad + 3e-3),
+                        f.center[1] + body_h / 2 - 8e-3,
+                    ),
+                )
+            )
+
+    def _add_pushers(self, scenario: Scenario) -> None:
+        t = scenario.spec.object.thickness
+        for i, p in enumerate(pusher_shapes(scenario)):
+            color = pusher_color(i)
+            depth = 6e-3
+            width = max(p.length, 3e-3)
+            centre = p.center - p.normal * (depth / 2 + 2e-4)
+            phi = math.atan2(-p.tangent[1], p.tangent[0])
+            body = self.scene.add_box(
+                f"/object/pushers/{i}/body",
+                color=color,
+                dimensions=(width, 0.8 * t, depth),
+                opacity=0.85,
+                position=xyz(centre)[0],
+                # the box's local z must point along the normal: rotate z onto n
+                wxyz=wxyz(phi),
+            )
+            # Normals: short arrows from outside into the object at each contact point.
+            start = p.points - p.normal * 7e-3
+            arrows = np.stack([xyz(start, -t / 2 - 1e-3), xyz(p.points, -t / 2 - 1e-3)], axis=1)
+            normals = self.scene.add_arrows(
+                f"/object/pushers/{i}/normals",
+                arrows,
+                color,
+                shaft_radius=3e-4,
+                head_radius=9e-4,
+                head_length=1.8e-3,
+            )
+            contact = self.scene.add_line_segments(
+                f"/object/pushers/{i}/contact",
+                np.stack(
+                    [xyz(p.points[:1], -t / 2 - 1e-3), xyz(p.points[-1:], -t / 2 - 1e-3)], axis=1
+                )
+                if len(p.points) > 1
+                else np.stack([xyz(p.points, -t / 2 - 1e-3), xyz(p.points, t / 2 + 1e-3)], 1),
+                color,
+                thickness=4.0,
+                thickness_units="screen",
+            )
+            label = self.scene.add_label(
+                f"/object/pushers/{i}/label",
+                p.name,
+                position=xyz(p.center - p.normal * 1.2e-2, -t / 2)[0],
+                font_screen_scale=0.7,
+            )
+            self.handles += [body, normals, contact, label]
+            self.pusher_nodes.append([body, normals, contact, label])
+
+    def _add_goal(self, scenario: Scenario, mesh, profile, t) -> None:
+        goal = scenario.goal
+        if self.goal_controls is None:
+            self.goal_controls = self.scene.add_transform_controls(
+                "/goal",
+                scale=0.03,
+                line_width=2.5,
+                active_axes=(True, False, True),  # X, Z arrows, XZ plane, rotation about Y
+                depth_test=False,
+                position=xyz(goal[:2])[0],
+                wxyz=wxyz(goal[2]),
+            )
+        else:
+            self.set_goal(goal)
+        self._keep(
+            self.scene.add_mesh_simple(
+                "/goal/ghost",
+                mesh.vertices,
+                mesh.faces,
+                color=GOAL_COLOR,
+                opacity=0.25,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+        )
+        self._keep(
+            self.scene.add_line_segments(
+                "/goal/edges",
+                outline_segments(profile, -t / 2 - 1e-3),
+                GOAL_COLOR,
+                thickness=2.0,
+                thickness_units="screen",
+            )
+        )
+
+    # -- updating
+
+    def set_goal(self, goal) -> None:
+        if self.goal_controls is not None:
+            self.goal_controls.position = xyz(np.asarray(goal[:2]))[0]
+            self.goal_controls.wxyz = wxyz(float(goal[2]))
+
+    def set_pose(self, q) -> None:
+        if self.object_frame is not None:
+            self.object_frame.position = xyz(np.asarray(q[:2]))[0]
+            self.object_frame.wxyz = wxyz(float(q[2]))
+
+    def highlight(self, active: int | None) -> None:
+        """Dim every pusher but the active one (None: all normal)."""
+        for i, (body, normals, contact, label) in enumerate(self.pusher_nodes):
+            on = active is None or i == active
+            body.opacity = 0.95 if on else 0.2
+            contact.visible = on
+            normals.visible = on
+            label.visible = on
+
+    def show_trace(self, scenario: Scenario, poses: np.ndarray, labels: np.ndarray) -> None:
+        """The path of the centre of mass along the plan, coloured by pusher."""
+        if self.trace_handle is not None:
+            self._drop(self.trace_handle)
+            self.trace_handle = None
+        if len(poses) < 2:
+            return
+        com = np.stack([geometry.to_gripper(q, scenario.com[None])[0] for q in poses])
+        y = -scenario.spec.object.thickness / 2 - 3e-3
+        pts = np.stack([xyz(com[:-1], y), xyz(com[1:], y)], axis=1)
+        colors = np.repeat(PALETTE[labels % len(PALETTE)][:, None, :], 2, axis=1)
+        self.trace_handle = self._keep(
+            self.scene.add_line_segments(
+                "/trace", pts, colors, thickness=3.0, thickness_units="screen"
+            )
+        )
+
+    def show_forces(self, scenario: Scenario, forces: np.ndarray, colors, sticking) -> None:
+        """Arrows (F, 2, 3) in the gripper frame; sticking finger points (S, 2)."""
+        if self.force_handle is not None:
+            self._drop(self.force_handle)
+            self.force_handle = None
+        if self.stick_handle is not None:
+            self._drop(self.stick_handle)
+            self.stick_handle = None
+        if len(forces):
+            self.force_handle = self._keep(
+                self.scene.add_arrows(
+                    "/forces/arrows",
+                    forces,
+                    np.asarray(colors, dtype=np.uint8),
+                    shaft_radius=4e-4,
+                    head_radius=1.2e-3,
+                    head_length=2.5e-3,
+                )
+            )
+        if len(sticking):
+            y = -scenario.spec.object.thickness / 2 - 4e-3
+            self.stick_handle = self._keep(
+                self.scene.add_point_cloud(
+                    "/forces/sticking",
+                    xyz(np.asarray(sticking), y),
+                    STICK_COLOR,
+                    point_size=1.6e-3,
+                    point_shape="circle",
+                )
+            )

@@ -1,0 +1,316 @@
+"""The two abstract views beside the object: the planner's tree in configuration space and
+the active pusher's generalized friction cone in wrench space.
+
+C-space point ``(x, z, rho*theta)`` is drawn at viser ``(x, rho*theta, z)`` (scaled): the
+grasp-plane axes keep their directions and the rotation runs into the depth. Wrench
+``(fx, fz, ty/rho)`` is drawn at ``(fx, ty/rho, fz)`` for the same reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+from scipy.spatial import ConvexHull, QhullError
+
+from server.scene_objects import GOAL_COLOR, PALETTE, pusher_color
+
+CHUNK = 2000
+"""Tree segments per scene node: only the open chunk is ever resent."""
+
+CSPACE_ORIGIN = np.array([0.2, 0.0, 0.0])
+WRENCH_ORIGIN = np.array([-0.15, 0.0, 0.0])
+WRENCH_SIZE = 0.05
+"""Length of the drawn cone rays and of the largest wrench arrow, m."""
+
+
+def _box_edges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
+    corners = lo + corners * (hi - lo)
+    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+    return np.stack([[corners[a], corners[b]] for a, b in pairs])
+
+
+def _about_z(angle: float) -> tuple[float, float, float, float]:
+    return (float(np.cos(angle / 2)), 0.0, 0.0, float(np.sin(angle / 2)))
+
+
+class TreeView:
+    """The T-RRT* tree growing in configuration space, streamed in chunks."""
+
+    def __init__(self, server: viser.ViserServer, origin: np.ndarray = CSPACE_ORIGIN):
+        self.scene = server.scene
+        self.origin = origin
+        self.rho = 0.03
+        self.center = np.zeros(3)
+        self.scale = 1.0
+        self.closed: list = []
+        self.open_line = None
+        self.open_points = None
+        self.seg = np.zeros((0, 2, 3), dtype=np.float32)
+        self.col = np.zeros((0, 2, 3), dtype=np.uint8)
+        self.static: list = []
+        self.path_handle = None
+        self.marker = None
+        self.count = 0
+        # Turned about Z so that the rho*theta axis recedes to the right, not straight away.
+        self.frame = self.scene.add_frame(
+            "/cspace", show_axes=False, position=origin, wxyz=_about_z(-0.6)
+        )
+        self.title = self.scene.add_label(
+            "/cspace/title", "C-space (x, z, ρθ)", position=(0.0, 0.0, 0.065)
+        )
+
+    def to_view(self, q: np.ndarray) -> np.ndarray:
+        """(..., 3) configurations to viser points relative to the view's origin."""
+        q = np.asarray(q, dtype=float)
+        p = np.stack([q[..., 0], self.rho * q[..., 2], q[..., 1]], axis=-1)
+        return (p - self.center) * self.scale
+
+    def setup(self, rho: float, start, goal, low, high, labels: list[str]) -> None:
+        """Axes box, start and goal for a scenario; clears the tree."""
+        self.clear()
+        for h in self.static:
+            h.remove()
+        self.static = []
+        self.rho = rho
+        lo = np.array([low[0], rho * low[2], low[1]])
+        hi = np.array([high[0], rho * high[2], high[1]])
+        self.center = 0.5 * (lo + hi)
+        self.scale = 0.1 / float(np.max(hi - lo))
+        box_lo, box_hi = (lo - self.center) * self.scale, (hi - self.center) * self.scale
+        add = self.scene
+        self.static.append(
+            add.add_line_segments(
+                "/cspace/bounds",
+                _box_edges(box_lo, box_hi),
+                (170, 170, 180),
+                thickness=1.0,
+                thickness_units="screen",
+            )
+        )
+        s, g = self.to_view(np.asarray(start)), self.to_view(np.asarray(goal))
+        self.static.append(
+            add.add_icosphere("/cspace/start", radius=2e-3, color=(40, 40, 40), position=s)
+        )
+        self.static.append(
+            add.add_icosphere("/cspace/goal", radius=2.5e-3, color=GOAL_COLOR, position=g)
+        )
+        self.static.append(
+            add.add_label("/cspace/goal_label", "goal", position=g + np.array([0, 0, 6e-3]))
+        )
+        for name, pos in (
+            ("x", (box_hi[0] + 6e-3, box_lo[1], box_lo[2])),
+            ("ρθ", (box_lo[0], box_hi[1] + 6e-3, box_lo[2])),
+            ("z", (box_lo[0], box_lo[1], box_hi[2] + 6e-3)),
+        ):
+            self.static.append(
+                add.add_label(f"/cspace/axis_{name}", name, position=pos, font_screen_scale=0.8)
+            )
+        self.title.position = (0.0, 0.0, float(box_hi[2]) + 0.015)
+        for i, name in enumerate(labels):
+            self.static.append(
+                add.add_icosphere(
+                    f"/cspace/legend_{i}",
+                    radius=1.5e-3,
+                    color=pusher_color(i),
+                    position=(
+                        float(box_lo[0]) + i * 0.02,
+                        float(box_lo[1]),
+                        float(box_lo[2]) - 0.02,
+                    ),
+                )
+            )
+            self.static.append(
+                add.add_label(
+                    f"/cspace/legend_{i}_name",
+                    name,
+                    position=(
+                        float(box_lo[0]) + i * 0.02 + 3e-3,
+                        float(box_lo[1]),
+                        float(box_lo[2]) - 0.02,
+                    ),
+                    font_screen_scale=0.6,
+                )
+            )
+
+    def clear(self) -> None:
+        for h in [*self.closed, self.open_line, self.open_points, self.path_handle, self.marker]:
+            if h is not None:
+                h.remove()
+        self.closed = []
+        self.open_line = self.open_points = self.path_handle = self.marker = None
+        self.seg = np.zeros((0, 2, 3), dtype=np.float32)
+        self.col = np.zeros((0, 2, 3), dtype=np.uint8)
+        self.count = 0
+
+    def add_edges(self, edges: np.ndarray, labels: np.ndarray) -> None:
+        """Append (E, 2, 3) configuration edges with their (E,) pusher labels."""
+        if len(edges) == 0:
+            return
+        seg = self.to_view(edges).astype(np.float32)
+        col = np.repeat(PALETTE[np.asarray(labels) % len(PALETTE)][:, None, :], 2, axis=1)
+        while len(seg):
+            room = CHUNK - len(self.seg)
+            self.seg = np.concatenate([self.seg, seg[:room]])
+            self.col = np.concatenate([self.col, col[:room]])
+            seg, col = seg[room:], col[room:]
+            self._render_open()
+            if len(self.seg) >= CHUNK:
+                self.closed += [self.open_line, self.open_points]
+                self.open_line = self.open_points = None
+                self.seg = self.seg[:0]
+                self.col = self.col[:0]
+
+    def _render_open(self) -> None:
+        k = len(self.closed) // 2
+        self.count = k * CHUNK + len(self.seg)
+        if self.open_line is None:
+            self.open_line = self.scene.add_line_segments(
+                f"/cspace/tree/{k}/edges",
+                self.seg,
+                self.col,
+                thickness=1.5,
+                thickness_units="screen",
+            )
+            self.open_points = self.scene.add_point_cloud(
+                f"/cspace/tree/{k}/nodes",
+                self.seg[:, 1],
+                self.col[:, 1],
+                point_size=1.2e-3,
+                point_shape="circle",
+            )
+        else:
+            self.open_line.points = self.seg
+            self.open_line.colors = self.col
+            self.open_points.points = self.seg[:, 1]
+            self.open_points.colors = self.col[:, 1]
+
+    def show_path(self, poses: np.ndarray, labels: np.ndarray) -> None:
+        if self.path_handle is not None:
+            self.path_handle.remove()
+            self.path_handle = None
+        if len(poses) < 2:
+            return
+        p = self.to_view(poses)
+        colors = np.repeat(PALETTE[labels % len(PALETTE)][:, None, :], 2, axis=1)
+        self.path_handle = self.scene.add_line_segments(
+            "/cspace/path",
+            np.stack([p[:-1], p[1:]], axis=1),
+            colors,
+            thickness=6.0,
+            thickness_units="screen",
+        )
+
+    def show_marker(self, q) -> None:
+        pos = self.to_view(np.asarray(q))
+        if self.marker is None:
+            self.marker = self.scene.add_icosphere(
+                "/cspace/current", radius=2.2e-3, color=(250, 20, 160), position=pos
+            )
+        else:
+            self.marker.position = pos
+
+
+class WrenchView:
+    """The active pusher's generalized friction cone and the wrenches of one push step."""
+
+    def __init__(self, server: viser.ViserServer, origin: np.ndarray = WRENCH_ORIGIN):
+        self.scene = server.scene
+        self.origin = origin
+        self.frame = self.scene.add_frame("/wrench", show_axes=False, position=origin)
+        self.handles: list = []
+        self.scale = 1.0
+        axes = np.array(
+            [
+                [[-0.03, 0, 0], [0.03, 0, 0]],
+                [[0, -0.03, 0], [0, 0.03, 0]],
+                [[0, 0, -0.03], [0, 0, 0.03]],
+            ]
+        )
+        self.scene.add_line_segments(
+            "/wrench/axes", axes, (150, 150, 160), thickness=1.0, thickness_units="screen"
+        )
+        self.title = self.scene.add_label(
+            "/wrench/title", "wrench space (fx, fz, τy/ρ)", position=(0.0, 0.0, 0.065)
+        )
+        for name, pos in (("fx", (0.034, 0, 0)), ("τy/ρ", (0, 0.034, 0)), ("fz", (0, 0, 0.034))):
+            self.scene.add_label(f"/wrench/axis_{name}", name, position=pos, font_screen_scale=0.8)
+
+    def clear(self) -> None:
+        for h in self.handles:
+            h.remove()
+        self.handles = []
+
+    @staticmethod
+    def _v(w: np.ndarray) -> np.ndarray:
+        w = np.asarray(w, dtype=float)
+        return np.stack([w[..., 0], w[..., 2], w[..., 1]], axis=-1)
+
+    def show(
+        self,
+        index: int,
+        rays: np.ndarray,
+        required: np.ndarray,
+        witness: np.ndarray | None,
+        stable: bool,
+        scale: float,
+    ) -> None:
+        """Draw cone ``rays`` (r, 3) of pusher ``index``, the ``required`` pusher wrench
+        (-motion wrench, scaled) and the ``witness`` the pusher can give (None: unstable).
+        ``scale`` is m per N for the arrows."""
+        self.clear()
+        color = pusher_color(index)
+        tips = self._v(rays) * WRENCH_SIZE
+        verts = np.concatenate([np.zeros((1, 3)), tips])
+        try:
+            faces = ConvexHull(verts).simplices
+        except (QhullError, ValueError):  # a point pusher's cone is a flat wedge
+            faces = np.array([[0, i, i + 1] for i in range(1, len(verts) - 1)])
+        self.handles.append(
+            self.scene.add_mesh_simple(
+                "/wrench/cone",
+                verts.astype(np.float32),
+                faces.astype(np.uint32),
+                color=color,
+                opacity=0.35,
+                side="double",
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+        )
+        self.handles.append(
+            self.scene.add_line_segments(
+                "/wrench/rays",
+                np.stack([np.zeros_like(tips), tips], axis=1),
+                color,
+                thickness=1.5,
+                thickness_units="screen",
+            )
+        )
+        req = self._v(required) * scale
+        arrows = [[np.zeros(3), req]]
+        colors = [(230, 30, 30) if not stable else (20, 20, 20)]
+        if witness is not None:
+            wit = self._v(witness) * scale
+            if np.linalg.norm(wit - req) > 1e-3 * max(np.linalg.norm(req), 1e-9):
+                # required = pusher wrench + what the sticking finger points give
+                arrows += [[np.zeros(3), wit], [wit, req]]
+                colors += [color, (255, 200, 0)]
+        self.handles.append(
+            self.scene.add_arrows(
+                "/wrench/arrows",
+                np.asarray(arrows, dtype=np.float32),
+                np.asarray(colors, dtype=np.uint8),
+                shaft_radius=6e-4,
+                head_radius=1.8e-3,
+                head_length=4e-3,
+            )
+        )
+        self.handles.append(
+            self.scene.add_label(
+                "/wrench/verdict",
+                "stable ✓" if stable else "not stable ✗",
+                position=req + np.array([0, 0, 5e-3]),
+                font_screen_scale=0.8,
+            )
+        )
