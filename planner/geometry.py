@@ -156,3 +156,33 @@ def inward_normal(profile_ccw: Array, edge: int) -> tuple[Array, Array]:
     b = profile_ccw[(edge + 1) % len(profile_ccw)]
     t = (b - a) / np.hypot(*(b - a))
     return t, np.array([-t[1], t[0]])
+
+
+class Polygon:
+    """A polygon with its edge arrays precomputed, for repeated membership and clearance
+    queries in the planner's inner loop."""
+
+    def __init__(self, vertices: Array):
+        self.a = np.asarray(vertices, dtype=float)
+        self.b = np.roll(self.a, -1, axis=0)
+        self.e = self.b - self.a
+        self.e_len2 = (self.e * self.e).sum(-1)
+        self._dz = self.b[:, 1] - self.a[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self._slope = np.where(self._dz != 0, self.e[:, 0] / self._dz, 0.0)
+
+    def contains(self, points: Array) -> NDArray[np.bool_]:
+        """Even-odd membership of points (B, 2)."""
+        z = points[:, 1:2]
+        straddle = (self.a[:, 1] > z) != (self.b[:, 1] > z)
+        x_cross = self.a[:, 0] + (z - self.a[:, 1]) * self._slope
+        return (np.count_nonzero(straddle & (points[:, 0:1] < x_cross), axis=1) % 2) == 1
+
+    def clearance(self, points: Array) -> Array:
+        """Distance (B,) from points (B, 2) to the boundary."""
+        px = points[:, 0:1] - self.a[:, 0]
+        pz = points[:, 1:2] - self.a[:, 1]
+        t = np.clip((px * self.e[:, 0] + pz * self.e[:, 1]) / self.e_len2, 0.0, 1.0)
+        dx = px - t * self.e[:, 0]
+        dz = pz - t * self.e[:, 1]
+        return np.sqrt((dx * dx + dz * dz).min(axis=1))

@@ -33,7 +33,7 @@ def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
 
 def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Array], Array]:
     """(B, 3) poses -> (B,) bool: the whole finger disc on the profile, origin in bounds."""
-    profile = scenario.profile
+    polygon = geometry.Polygon(scenario.profile)
     f = np.asarray(scenario.spec.fingers.center, dtype=float)
     radius = scenario.spec.fingers.radius
 
@@ -41,10 +41,8 @@ def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Ar
         c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
         dx, dz = f[0] - q[:, 0], f[1] - q[:, 1]
         centre = np.stack([c * dx - s * dz, s * dx + c * dz], axis=1)  # R^T (f - o)
-        inside = geometry.points_in_polygon(centre, profile)
-        clear = geometry.distance_to_boundary(centre, profile) >= radius
-        in_bounds = np.all((q[:, :2] >= low[:2]) & (q[:, :2] <= high[:2]), axis=1)
-        return inside & clear & in_bounds
+        ok = polygon.contains(centre) & (polygon.clearance(centre) >= radius)
+        return ok & np.all((q[:, :2] >= low[:2]) & (q[:, :2] <= high[:2]), axis=1)
 
     return valid
 
@@ -130,33 +128,32 @@ def to_plan(
     if not result.found:
         return Plan(found=False, **common)
     tree = result.tree
-    path = result.path
+    path, labels = result.path, result.labels
     pushes: list[Push] = []
     # Split the path where the label changes: each run is one push by one pusher.
     run: list[int] = [path[0]]
-    label = int(tree.label[path[1]]) if len(path) > 1 else -1
-    for node in path[1:]:
-        lab = int(tree.label[node])
-        if lab != label:
-            pushes.append(_push(scenario, model, tree.q[run], label))
+    label = labels[1] if len(labels) > 1 else -1
+    for node, lab in zip(path[1:], labels[1:], strict=True):
+        if len(run) > 1 and lab != label:
+            pushes.append(_push(model, tree.q[run], label))
             run = [run[-1]]
-            label = lab
+        label = lab
         run.append(node)
     if len(run) > 1:
-        pushes.append(_push(scenario, model, tree.q[run], label))
+        pushes.append(_push(model, tree.q[run], label))
     final = tree.q[path[-1]]
     return Plan(
         found=True,
         pushes=pushes,
         switch_overs=max(0, len(pushes) - 1),
-        cost=float(tree.cost[path[-1]]),
+        cost=float(tree.cost[path[-1], labels[-1]]),
         final_pose=tuple(float(v) for v in final),
         final_error=pose_error(final, scenario.goal),
         **common,
     )
 
 
-def _push(scenario: Scenario, model: StablePushModel, poses: Array, label: int) -> Push:
+def _push(model: StablePushModel, poses: Array, label: int) -> Push:
     pusher = model.pushers[label]
     mw = model.motion_wrench(poses[:-1], np.diff(poses, axis=0))
     return Push(

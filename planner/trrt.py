@@ -2,23 +2,25 @@
 
 Like OMPL, the planner knows nothing of pushing: it asks
 
-- ``motion_valid(q, dq) -> (B, P) bool``: for B steps from q (B, 3) by dq (B, 3), which of
-  the P *labels* (pushers) can make the step, and
+- ``motion_valid(q, dq) -> (B, P) bool``: for B unit steps from q (B, 3) by dq (B, 3),
+  which of the P *labels* (pushers) can make the step, and
 - ``state_valid(q) -> (B,) bool``: may the configuration be visited (grasp, workspace).
 
-Edges are chains of unit steps that are each feasible with one label; a path's cost adds
-``keep_cost`` per unit step and ``switch_cost`` whenever the label changes (a switch-over),
-so RRT*'s ``optimEdge`` and ``rewire`` minimise switch-overs first and length second.
-The transition test of T-RRT (Jaillet et al. 2010) uses the distance to the goal as the
-configuration cost.
+Which pusher is in contact is part of the search state: every node keeps, per label, the
+cheapest way found to arrive there pushing with that label (cost, parent node, parent's
+label). A path's cost adds ``keep_cost`` per unit step and ``switch_cost`` whenever the
+label changes (a switch-over), so RRT*'s ``optimEdge`` and ``rewire`` minimise
+switch-overs first and length second. The transition test of T-RRT (Jaillet et al. 2010)
+uses the distance to the goal as the configuration cost.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -29,6 +31,8 @@ MotionValidator = Callable[[Array, Array], Array]
 StateValidator = Callable[[Array], Array]
 
 NO_LABEL = -1
+# Unit steps of an extension checked per batch call after the first two.
+_CHUNK = 8
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,8 @@ class TRRTSettings:
     near_radius: float = 3e-3
     near_count: int = 12
     max_extend_steps: int = 60
+    goal_candidates: int = 8
+    """Nodes near the goal (and as many random ones) tried for a goal-biased extension."""
     temperature: float = 1e-3
     temperature_rate: float = 2.0
     max_fails: int = 20
@@ -75,44 +81,85 @@ class Progress:
     done: bool = False
 
 
-@dataclass
 class Tree:
-    """Nodes in flat numpy arrays, grown by doubling (memory stays ~ proportional to size)."""
+    """Nodes in flat numpy arrays grown by doubling, so memory stays proportional to size.
 
-    q: Array = field(default_factory=lambda: np.zeros((1024, 3)))
-    parent: np.ndarray = field(default_factory=lambda: np.full(1024, -1, dtype=np.int64))
-    label: np.ndarray = field(default_factory=lambda: np.full(1024, NO_LABEL, dtype=np.int64))
-    cost: Array = field(default_factory=lambda: np.zeros(1024))
-    switches: np.ndarray = field(default_factory=lambda: np.zeros(1024, dtype=np.int64))
-    children: list[list[int]] = field(default_factory=list)
-    size: int = 0
+    Per node i and label l: ``cost[i, l]`` (inf if not reached with l), ``parent[i, l]``
+    and ``parent_label[i, l]``, ``switches[i, l]`` along that path.
+    """
 
-    def add(self, q: Array, parent: int, label: int, cost: float, switches: int) -> int:
+    def __init__(self, labels: int, capacity: int = 1024):
+        self.labels = labels
+        self.q = np.zeros((capacity, 3))
+        self.cost = np.full((capacity, labels), np.inf)
+        self.parent = np.full((capacity, labels), -1, dtype=np.int64)
+        self.parent_label = np.full((capacity, labels), NO_LABEL, dtype=np.int64)
+        self.switches = np.zeros((capacity, labels), dtype=np.int64)
+        self.children: dict[tuple[int, int], list[tuple[int, int]]] = {}
+        self.size = 0
+
+    def _grow(self) -> None:
+        n = 2 * len(self.q)
+        self.q = np.resize(self.q, (n, 3))
+        for name, fill in (
+            ("cost", np.inf),
+            ("parent", -1),
+            ("parent_label", NO_LABEL),
+            ("switches", 0),
+        ):
+            old = getattr(self, name)
+            new = np.full((n, self.labels), fill, dtype=old.dtype)
+            new[: len(old)] = old
+            setattr(self, name, new)
+
+    def add(self, q: Array) -> int:
         if self.size == len(self.q):
-            n = 2 * len(self.q)
-            self.q = np.resize(self.q, (n, 3))
-            self.parent = np.resize(self.parent, n)
-            self.label = np.resize(self.label, n)
-            self.cost = np.resize(self.cost, n)
-            self.switches = np.resize(self.switches, n)
-        i = self.size
-        self.q[i] = q
-        self.parent[i] = parent
-        self.label[i] = label
-        self.cost[i] = cost
-        self.switches[i] = switches
-        self.children.append([])
-        if parent >= 0:
-            self.children[parent].append(i)
+            self._grow()
+        self.q[self.size] = q
         self.size += 1
-        return i
+        return self.size - 1
 
-    def path(self, i: int) -> list[int]:
-        out = []
+    def link(self, i: int, label: int, parent: int, parent_label: int, cost: float, sw: int):
+        """Arrive at node i with ``label`` from (parent, parent_label)."""
+        old = (int(self.parent[i, label]), int(self.parent_label[i, label]))
+        if old[0] >= 0:
+            self.children[old].remove((i, label))
+        self.parent[i, label] = parent
+        self.parent_label[i, label] = parent_label
+        self.cost[i, label] = cost
+        self.switches[i, label] = sw
+        self.children.setdefault((parent, parent_label), []).append((i, label))
+
+    def best_label(self, i: int) -> int:
+        """The label with the fewest switch-overs, then the least cost (reached ones)."""
+        reached = np.isfinite(self.cost[i])
+        sw = np.where(reached, self.switches[i], np.iinfo(np.int64).max)
+        return int(np.lexsort((self.cost[i], sw))[0])
+
+    def path(self, i: int, label: int) -> tuple[list[int], list[int]]:
+        """Nodes from the root to i, and the label of the edge into each (root: NO_LABEL)."""
+        nodes, labels = [], []
         while i >= 0:
-            out.append(i)
-            i = int(self.parent[i])
-        return out[::-1]
+            nodes.append(i)
+            labels.append(label)
+            i, label = int(self.parent[i, label]), int(self.parent_label[i, label])
+        labels[-1] = NO_LABEL
+        return nodes[::-1], labels[::-1]
+
+    def is_ancestor(self, node: int, label: int, i: int, label_i: int) -> bool:
+        while i >= 0:
+            if i == node and label_i == label:
+                return True
+            i, label_i = int(self.parent[i, label_i]), int(self.parent_label[i, label_i])
+        return False
+
+    def shift_subtree(self, i: int, label: int, dcost: float, dsw: int) -> None:
+        stack = list(self.children.get((i, label), []))
+        while stack:
+            j, lab = stack.pop()
+            self.cost[j, lab] += dcost
+            self.switches[j, lab] += dsw
+            stack.extend(self.children.get((j, lab), []))
 
 
 class NearestNeighbors:
@@ -137,33 +184,30 @@ class NearestNeighbors:
             self.indexed = self.size
 
     def nearest(self, q: Array) -> int:
-        x = q * self.scale
-        best, best_d = -1, math.inf
-        if self.kd is not None:
-            best_d, best = self.kd.query(x)
-        if self.size > self.indexed:
-            d = np.linalg.norm(self.points[self.indexed : self.size] - x, axis=1)
-            j = int(np.argmin(d))
-            if d[j] < best_d:
-                best, best_d = self.indexed + j, d[j]
-        return int(best)
+        return int(self.near(q, math.inf, 1)[0])
+
+    def k_nearest(self, q: Array, count: int) -> np.ndarray:
+        """Indices of up to ``count`` nearest nodes, nearest first."""
+        return self.near(q, math.inf, count)
 
     def near(self, q: Array, radius: float, count: int) -> np.ndarray:
+        """Indices of up to ``count`` nodes within ``radius``, nearest first."""
         x = q * self.scale
-        found: list[tuple[float, int]] = []
+        dist = np.zeros(0)
+        idx = np.zeros(0, dtype=np.int64)
         if self.kd is not None:
-            k = min(count, self.indexed)
-            d, idx = self.kd.query(x, k=k, distance_upper_bound=radius)
-            d, idx = np.atleast_1d(d), np.atleast_1d(idx)
-            found.extend(
-                (float(a), int(b)) for a, b in zip(d, idx, strict=True) if b < self.indexed
-            )
+            d, i = self.kd.query(x, k=min(count, self.indexed), distance_upper_bound=radius)
+            d, i = np.atleast_1d(d), np.atleast_1d(i)
+            keep = i < self.indexed
+            dist, idx = d[keep], i[keep].astype(np.int64)
         if self.size > self.indexed:
             d = np.linalg.norm(self.points[self.indexed : self.size] - x, axis=1)
-            for j in np.flatnonzero(d <= radius):
-                found.append((float(d[j]), self.indexed + int(j)))
-        found.sort()
-        return np.array([i for _, i in found[:count]], dtype=np.int64)
+            i = np.flatnonzero(d <= radius)
+            if len(i) > count:
+                i = i[np.argpartition(d[i], count - 1)[:count]]
+            dist = np.concatenate([dist, d[i]])
+            idx = np.concatenate([idx, self.indexed + i])
+        return idx[np.argsort(dist, kind="stable")[:count]]
 
 
 @dataclass
@@ -171,11 +215,15 @@ class TRRTResult:
     found: bool
     reason: str
     path: list[int]
+    """Node indices from the root to the best goal node."""
+    labels: list[int]
+    """Label of the edge into each node of ``path`` (NO_LABEL for the root)."""
     tree: Tree
     iterations: int
     elapsed: float
     history: list[tuple[float, int, float, int, int]]
     """(time, iteration, cost, switch-overs, nodes) each time the best plan improved."""
+    stats: dict[str, int]
 
 
 class TRRTStar:
@@ -194,6 +242,12 @@ class TRRTStar:
         self.s = settings
         self.scale = np.array([1.0, 1.0, settings.rho])
         self.rng = np.random.default_rng(settings.seed)
+        self.stats: Counter[str] = Counter()
+        """Why extensions stopped (transition_rejected, grasp_lost, not_stable) and how
+        many unit steps were added."""
+        self.temperature = settings.temperature
+        self._fails = 0
+        self._samples = np.zeros((0, 3))
 
     # ------------------------------------------------------------- metric and costs
 
@@ -206,9 +260,16 @@ class TRRTStar:
             and abs(q[2] - goal[2]) <= self.s.goal_angle_tolerance
         )
 
-    def edge_cost(self, length: float, parent_label: int, label: int) -> tuple[float, int]:
-        switch = int(parent_label != NO_LABEL and parent_label != label)
-        return self.s.keep_cost * length / self.s.step + self.s.switch_cost * switch, switch
+    def arrival(self, cost: Array, switches: Array) -> tuple[Array, Array, Array]:
+        """Cheapest way to *leave* a node with each label, given its per-label arrival
+        costs (..., P): keep the label, or switch over from the cheapest one.
+        Returns (cost (..., P), parent label (..., P), switches (..., P))."""
+        p = self.labels
+        switch = cost[..., None, :] + self.s.switch_cost * (1 - np.eye(p))  # [.., l, l']
+        from_label = np.argmin(switch, axis=-1)
+        leave = np.take_along_axis(switch, from_label[..., None], axis=-1)[..., 0]
+        sw = np.take_along_axis(switches, from_label, axis=-1) + (from_label != np.arange(p))
+        return leave, from_label, sw
 
     # ------------------------------------------------------------- edges
 
@@ -236,65 +297,61 @@ class TRRTStar:
         should_stop: Callable[[], bool] | None = None,
     ) -> TRRTResult:
         s = self.s
-        t0 = time.perf_counter()
-        tree = Tree()
-        nn = NearestNeighbors(s.rho)
-        tree.add(start, -1, NO_LABEL, 0.0, 0)
-        nn.add(start)
-        low, high = np.asarray(s.bounds_low), np.asarray(s.bounds_high)
-        goal_cost_scale = max(float(self.distance(start, goal)), s.step)
         start = np.asarray(start, dtype=float)
         goal = np.asarray(goal, dtype=float)
-        temperature = s.temperature
-        fails = 0
-        best: int | None = None
+        t0 = time.perf_counter()
+        tree = Tree(self.labels)
+        nn = NearestNeighbors(s.rho)
+        tree.add(start)
+        tree.cost[0] = 0.0  # the first push is no switch-over, whichever pusher
+        nn.add(start)
+        low, high = np.asarray(s.bounds_low), np.asarray(s.bounds_high)
+        goal_scale = max(float(self.distance(start, goal)), s.step)
+        goal_nodes: list[int] = []
+        best: tuple[int, int] | None = None
         history: list[tuple[float, int, float, int, int]] = []
-        reported_upto = 1
+        reported = 1
         last_report = t0
         reason = "budget"
         it = 0
 
+        def best_key(node: int, label: int) -> tuple[int, float]:
+            return int(tree.switches[node, label]), float(tree.cost[node, label])
+
+        def update_best() -> None:
+            # Rewiring can lower any goal node's cost, so rank them all again.
+            nonlocal best
+            for g in goal_nodes:
+                lab = tree.best_label(g)
+                if best is None or best_key(g, lab) < best_key(*best):
+                    best = (g, lab)
+                    sw, cost = best_key(g, lab)
+                    history.append((time.perf_counter() - t0, it, cost, sw, tree.size))
+
         def report(done: bool = False) -> None:
-            nonlocal reported_upto, last_report
-            idx = np.arange(reported_upto, tree.size)
-            edges = np.stack([tree.q[tree.parent[idx]], tree.q[idx]], axis=1)
+            nonlocal reported, last_report
+            idx = np.arange(reported, tree.size)
+            lab = np.array([tree.best_label(i) for i in idx], dtype=np.int64)
+            par = tree.parent[idx, lab] if len(idx) else np.zeros(0, dtype=np.int64)
             on_progress(  # type: ignore[misc]
                 Progress(
                     iteration=it,
                     nodes=tree.size,
                     elapsed=time.perf_counter() - t0,
-                    best_cost=None if best is None else float(tree.cost[best]),
-                    best_switch_overs=None if best is None else int(tree.switches[best]),
-                    temperature=temperature,
-                    new_edges=edges,
-                    new_labels=tree.label[idx].copy(),
+                    best_cost=None if best is None else best_key(*best)[1],
+                    best_switch_overs=None if best is None else best_key(*best)[0],
+                    temperature=self.temperature,
+                    new_edges=np.stack([tree.q[par], tree.q[idx]], axis=1),
+                    new_labels=lab,
                     done=done,
                 )
             )
-            reported_upto = tree.size
+            reported = tree.size
             last_report = time.perf_counter()
-
-        goal_nodes: list[int] = []
-
-        def update_best() -> None:
-            # Rewiring can lower any goal node's cost, so rank them all again.
-            nonlocal best
-            if not goal_nodes:
-                return
-            g = np.asarray(goal_nodes)
-            j = int(g[np.lexsort((tree.cost[g], tree.switches[g]))[0]])
-            key = (int(tree.switches[j]), float(tree.cost[j]))
-            if (
-                best is None
-                or key < (int(tree.switches[best]), float(tree.cost[best]))
-                or (j != best and key == (int(tree.switches[best]), float(tree.cost[best])))
-            ):
-                best = j
-                history.append((time.perf_counter() - t0, it, key[1], key[0], tree.size))
 
         while True:
             update_best()
-            if best is not None and tree.switches[best] <= s.max_switch_overs:
+            if best is not None and best_key(*best)[0] <= s.max_switch_overs:
                 reason = "goal reached"
                 break
             now = time.perf_counter()
@@ -313,127 +370,176 @@ class TRRTStar:
             if on_progress is not None and now - last_report >= s.progress_every:
                 report()
             it += 1
-
-            q_rand = goal if self.rng.random() < s.goal_bias else self.rng.uniform(low, high)
-            parent = nn.nearest(q_rand)
-            q_parent = tree.q[parent].copy()
-            total = float(self.distance(q_parent, q_rand))
-            if total < 1e-12:
-                continue
-            n_steps = min(math.ceil(total / s.step - 1e-9), s.max_extend_steps)
-            frac = np.minimum(np.arange(n_steps + 1) * s.step / total, 1.0)
-            chain = q_parent + frac[:, None] * (q_rand - q_parent)
-            valid = self.state_valid(chain[1:])
-            feasible = self.motion_valid(chain[:-1], np.diff(chain, axis=0))
-            goal_cost = self.distance(chain, goal) / goal_cost_scale
-            for k in range(n_steps):
-                q_new = chain[k + 1]
-                # Transition test (T-RRT): uphill in distance-to-goal passes with
-                # probability exp(-dc / T), and T adapts to the failure rate.
-                dc = goal_cost[k + 1] - goal_cost[k]
-                if dc > 0:
-                    if self.rng.random() < math.exp(-dc / temperature):
-                        temperature /= s.temperature_rate
-                        fails = 0
-                    else:
-                        fails += 1
-                        if fails > s.max_fails:
-                            temperature *= s.temperature_rate
-                            fails = 0
-                        break
-                if not valid[k] or not feasible[k].any():
-                    break
-                parent = self._connect(tree, nn, parent, q_new, feasible[k])
-                if self.in_goal(q_new, goal):
-                    goal_nodes.append(parent)
-                if tree.size >= s.max_nodes:
-                    break
+            if self.rng.random() < s.goal_bias:
+                target, parent = goal, self._goal_parent(tree, nn, goal)
+            else:
+                target = self._sample(low, high)
+                parent = nn.nearest(target)
+            for node in self._extend(tree, nn, parent, target, goal, goal_scale):
+                if self.in_goal(tree.q[node], goal):
+                    goal_nodes.append(node)
 
         update_best()
         if on_progress is not None:
             report(done=True)
         elapsed = time.perf_counter() - t0
+        stats = dict(self.stats)
         if best is None:
-            return TRRTResult(
-                False,
-                reason if reason != "goal reached" else "budget",
-                [],
-                tree,
-                it,
-                elapsed,
-                history,
-            )
-        return TRRTResult(True, reason, tree.path(best), tree, it, elapsed, history)
+            if reason == "goal reached":
+                reason = "budget"
+            return TRRTResult(False, reason, [], [], tree, it, elapsed, history, stats)
+        nodes, labels = tree.path(*best)
+        return TRRTResult(True, reason, nodes, labels, tree, it, elapsed, history, stats)
+
+    def _extend(
+        self,
+        tree: Tree,
+        nn: NearestNeighbors,
+        parent: int,
+        target: Array,
+        goal: Array,
+        goal_scale: float,
+    ) -> list[int]:
+        """Take unit steps from ``parent`` towards ``target`` while each passes the
+        transition test, keeps the grasp and is a stable push (Algorithm 1's inner loop).
+        Returns the nodes added."""
+        s = self.s
+        q0 = tree.q[parent].copy()
+        total = float(self.distance(q0, target))
+        if total < 1e-12:
+            return []
+        n_steps = min(math.ceil(total / s.step - 1e-9), s.max_extend_steps)
+        frac = np.minimum(np.arange(n_steps + 1) * s.step / total, 1.0)
+        chain = q0 + frac[:, None] * (target - q0)
+        goal_cost = self.distance(chain, goal) / goal_scale
+        added: list[int] = []
+        checked = 0  # steps [0, checked) have grasp and mechanics verdicts
+        for k in range(n_steps):
+            if not self._transition_test(goal_cost[k + 1] - goal_cost[k]):
+                break
+            if k == checked:
+                # A few unit steps per batch call: batched, but not wasted when the
+                # extension stops early.
+                upto = min(k + (2 if k == 0 else _CHUNK), n_steps)
+                valid = self.state_valid(chain[k + 1 : upto + 1])
+                feasible = self.motion_valid(chain[k:upto], np.diff(chain[k : upto + 1], axis=0))
+                base, checked = k, upto
+            j = k - base
+            if not valid[j]:
+                self.stats["grasp_lost"] += 1
+                break
+            if not feasible[j].any():
+                self.stats["not_stable"] += 1
+                break
+            self.stats["steps_added"] += 1
+            parent = self._connect(tree, nn, parent, chain[k + 1], feasible[j])
+            added.append(parent)
+            if tree.size >= s.max_nodes:
+                break
+        return added
+
+    def _goal_parent(self, tree: Tree, nn: NearestNeighbors, goal: Array) -> int:
+        """The node a goal-biased extension starts from.
+
+        Candidates are the nodes nearest the goal, a few random ones and the root; among
+        those whose first unit step towards the goal is a stable push, the one with the
+        least cost-to-come plus straight-line cost-to-go wins. Always taking the nearest
+        node would retry the same unstable push, and never go straight from a cheap node.
+        """
+        k = self.s.goal_candidates
+        cand = np.unique(
+            np.concatenate([nn.k_nearest(goal, k), self.rng.integers(0, tree.size, size=k), [0]])
+        )
+        q = tree.q[cand]
+        d = self.distance(q, goal)
+        dq = (goal - q) * np.minimum(1.0, self.s.step / np.maximum(d, 1e-12))[:, None]
+        labels = self.motion_valid(q, dq) & self.state_valid(q + dq)[:, None]
+        if not labels.any():
+            return int(cand[np.argmin(d)])
+        leave, _, _ = self.arrival(tree.cost[cand], tree.switches[cand])
+        score = np.where(labels, leave, np.inf).min(axis=1) + self.s.keep_cost * d / self.s.step
+        return int(cand[np.argmin(score)])
+
+    def _transition_test(self, dc: float) -> bool:
+        """T-RRT's transition test on the change ``dc`` of the (normalised) distance to the
+        goal: downhill always passes, uphill with probability exp(-dc / T). Passing uphill
+        cools T in proportion to the climb; too many failures in a row heat it."""
+        if dc <= 0:
+            return True
+        s = self.s
+        if self.rng.random() < math.exp(-dc / self.temperature):
+            self.temperature /= s.temperature_rate ** (dc / 0.1)
+            self._fails = 0
+            return True
+        self.stats["transition_rejected"] += 1
+        self._fails += 1
+        if self._fails > s.max_fails:
+            self.temperature *= s.temperature_rate
+            self._fails = 0
+        return False
+
+    def _sample(self, low: Array, high: Array) -> Array:
+        """A uniform sample of the valid configurations (grasp kept), by rejection from the
+        bounding box in batches; falls back to the box if valid ones are very rare."""
+        if len(self._samples) == 0:
+            for _ in range(8):
+                cand = self.rng.uniform(low, high, size=(256, 3))
+                cand = cand[self.state_valid(cand)]
+                if len(cand):
+                    break
+            self._samples = cand if len(cand) else self.rng.uniform(low, high, size=(1, 3))
+        q, self._samples = self._samples[0], self._samples[1:]
+        return q
 
     def _connect(
         self, tree: Tree, nn: NearestNeighbors, parent: int, q_new: Array, labels: Array
     ) -> int:
-        """optimEdge, add the node, rewire (RRT*). ``labels`` are those with which the step
-        from ``parent`` is feasible. Returns the new node's index."""
+        """optimEdge, add the node, rewire (RRT*), per label. ``labels`` (P,) are those
+        with which the step from ``parent`` is feasible. Returns the new node."""
         s = self.s
         near = nn.near(q_new, s.near_radius, s.near_count)
         near = near[near != parent]
-        # Candidate parents: the chain's parent (already checked) and the near nodes.
-        best_parent = parent
-        best_label, best_cost, best_sw = self._best_label(tree, parent, q_new, labels)
+        cand = np.concatenate([[parent], near]).astype(np.int64)
+        ok = np.zeros((len(cand), self.labels), dtype=bool)
+        ok[0] = labels
         if len(near):
-            starts = tree.q[near]
-            to_new = self._edge_labels(starts, np.repeat(q_new[None], len(near), axis=0))
-            from_new = self._edge_labels(np.repeat(q_new[None], len(near), axis=0), starts)
-            for j, n in enumerate(near):
-                if not to_new[j].any():
-                    continue
-                lab, cost, sw = self._best_label(tree, int(n), q_new, to_new[j])
-                if cost < best_cost - 1e-12:
-                    best_parent, best_label, best_cost, best_sw = int(n), lab, cost, sw
-        i = tree.add(q_new, best_parent, best_label, best_cost, best_sw)
+            ok[1:] = self._edge_labels(tree.q[near], np.repeat(q_new[None], len(near), axis=0))
+        # optimEdge: per label, the cheapest feasible parent (and the label it leaves with).
+        leave, from_label, sw = self.arrival(tree.cost[cand], tree.switches[cand])
+        length = self.distance(tree.q[cand], q_new)
+        total = np.where(ok, leave + (s.keep_cost * length / s.step)[:, None], np.inf)
+        pick = np.argmin(total, axis=0)  # (P,)
+        i = tree.add(q_new)
         nn.add(q_new)
+        for lab in np.flatnonzero(np.isfinite(total[pick, np.arange(self.labels)])):
+            c = pick[lab]
+            tree.link(
+                i,
+                int(lab),
+                int(cand[c]),
+                int(from_label[c, lab]),
+                float(total[c, lab]),
+                int(sw[c, lab]),
+            )
         if len(near):
-            # Rewire: re-parent a near node through the new one when that is cheaper and
-            # the step keeps that node's own label (so its subtree's costs shift uniformly).
-            for j, n in enumerate(near):
-                n = int(n)
-                lab = int(tree.label[n])
-                if n == best_parent or lab == NO_LABEL or not from_new[j, lab]:
-                    continue
-                length = float(self.distance(q_new, tree.q[n]))
-                edge, sw = self.edge_cost(length, best_label, lab)
-                new_cost = best_cost + edge
-                if new_cost < tree.cost[n] - 1e-12 and not self._is_ancestor(tree, n, i):
-                    self._reparent(tree, n, i, new_cost, best_sw + sw)
+            self._rewire(tree, i, near)
         return i
 
-    def _best_label(
-        self, tree: Tree, parent: int, q_new: Array, labels: Array
-    ) -> tuple[int, float, int]:
-        length = float(self.distance(tree.q[parent], q_new))
-        plab = int(tree.label[parent])
-        if plab != NO_LABEL and labels[plab]:
-            lab = plab
-        else:
-            lab = int(np.flatnonzero(labels)[0])
-        edge, sw = self.edge_cost(length, plab, lab)
-        return lab, float(tree.cost[parent] + edge), int(tree.switches[parent] + sw)
-
-    @staticmethod
-    def _is_ancestor(tree: Tree, a: int, b: int) -> bool:
-        while b >= 0:
-            if b == a:
-                return True
-            b = int(tree.parent[b])
-        return False
-
-    @staticmethod
-    def _reparent(tree: Tree, n: int, new_parent: int, cost: float, switches: int) -> None:
-        old = int(tree.parent[n])
-        tree.children[old].remove(n)
-        tree.children[new_parent].append(n)
-        tree.parent[n] = new_parent
-        dcost = cost - tree.cost[n]
-        dsw = switches - tree.switches[n]
-        stack = [n]
-        while stack:
-            m = stack.pop()
-            tree.cost[m] += dcost
-            tree.switches[m] += dsw
-            stack.extend(tree.children[m])
+    def _rewire(self, tree: Tree, i: int, near: np.ndarray) -> None:
+        """Re-parent near nodes (per label) through the new node i when that is cheaper
+        and feasible; their subtrees' costs shift by the same amount."""
+        s = self.s
+        ok = self._edge_labels(np.repeat(tree.q[i][None], len(near), axis=0), tree.q[near])
+        leave, from_label, sw = self.arrival(tree.cost[i], tree.switches[i])
+        length = self.distance(tree.q[i], tree.q[near])
+        new = leave[None, :] + (s.keep_cost * length / s.step)[:, None]  # (C, P)
+        better = ok & (new < tree.cost[near] - 1e-12)
+        for c, lab in zip(*np.nonzero(better), strict=True):
+            n, lab = int(near[c]), int(lab)
+            if tree.is_ancestor(n, lab, i, int(from_label[lab])):
+                continue
+            dcost = float(new[c, lab] - tree.cost[n, lab])
+            dsw = int(sw[lab] - tree.switches[n, lab])
+            if np.isfinite(dcost):
+                tree.shift_subtree(n, lab, dcost, dsw)
+            tree.link(n, lab, i, int(from_label[lab]), float(new[c, lab]), int(sw[lab]))
