@@ -7,11 +7,13 @@ from :mod:`server.scene`. ``app.state.jobs`` is the :class:`~server.workers.JobM
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import logging
 import math
 import re
+import threading
 from collections.abc import AsyncIterator
 from importlib import metadata
 from pathlib import Path
@@ -26,7 +28,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from planner.plan import Plan
-from planner.scenario import ScenarioSpec, builtin_names, load_scenario
+from planner.scenario import ScenarioSpec, builtin_names
 from planner.stable_push import StablePushModel
 from server.jobs import JobStore
 from server.models import (
@@ -47,11 +49,12 @@ from server.models import (
     ScenarioList,
     ScenarioSummary,
     apply_overrides,
+    builtin_scenario,
     resolve_scenario,
 )
 from server.workers import JobManager, QueueFullError
 
-log = logging.getLogger("prepush.server")
+log = logging.getLogger("uvicorn.error")
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
@@ -221,6 +224,28 @@ def _clean(value: Any) -> Any:
     return value
 
 
+_MODELS: collections.OrderedDict[str, StablePushModel] = collections.OrderedDict()
+_MODELS_LOCK = threading.Lock()
+_MODELS_MAX = 64
+
+
+def _model_for(scenario) -> StablePushModel:
+    """The mechanics of a scenario, cached by its document (``check`` does not mutate the
+    model, so threads share it)."""
+    key = scenario.spec.model_dump_json()
+    with _MODELS_LOCK:
+        model = _MODELS.get(key)
+        if model is not None:
+            _MODELS.move_to_end(key)
+            return model
+    model = StablePushModel(scenario)
+    with _MODELS_LOCK:
+        _MODELS[key] = model
+        while len(_MODELS) > _MODELS_MAX:
+            _MODELS.popitem(last=False)
+    return model
+
+
 def _job_response(job: dict[str, Any]) -> dict[str, Any]:
     job = dict(job)
     job.setdefault("plan", None)
@@ -262,7 +287,7 @@ def _api_router() -> APIRouter:
     def scenarios() -> dict[str, Any]:
         out = []
         for name in builtin_names():
-            spec = load_scenario(name).spec
+            spec = builtin_scenario(name).spec
             out.append(
                 ScenarioSummary(
                     name=spec.name,
@@ -284,7 +309,7 @@ def _api_router() -> APIRouter:
                 status=404,
                 kind="not found",
             )
-        return load_scenario(name).spec
+        return builtin_scenario(name).spec
 
     # ------------------------------------------------------------------ check
 
@@ -295,7 +320,7 @@ def _api_router() -> APIRouter:
         changes = body.model_dump(exclude_none=True, exclude={"scenario", "pose", "motion"})
         scenario = apply_overrides(scenario, changes)
         try:
-            answer = StablePushModel(scenario).check(
+            answer = _model_for(scenario).check(
                 np.asarray(body.pose, dtype=float), np.asarray(body.motion, dtype=float)
             )
         except Exception as exc:  # inputs that pass the schema but the mechanics refuse

@@ -27,6 +27,7 @@ from planner.scenario import (
     Scenario,
     ScenarioError,
     ScenarioSpec,
+    assets_dir,
     builtin_names,
     describe_validation_error,
     load_scenario,
@@ -141,6 +142,18 @@ OVERRIDE_FIELDS = tuple(Overrides.model_fields)
 class CheckRequest(Overrides):
     """One pose and one small motion: is it a stable push? (like ``prepush check``)."""
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "scenario": "square-prism-offset-high-friction",
+                    "pose": [0.0, 0.0, 0.0],
+                    "motion": [0.001, 0.0, 0.0],
+                }
+            ]
+        }
+    )
+
     scenario: ScenarioInput
     pose: Pose = Field(description="Object pose q = (x, z, theta), m and rad.")
     motion: Pose = Field(description="Small motion dq = (dx, dz, dtheta), m and rad.")
@@ -174,6 +187,19 @@ class CheckResponse(BaseModel):
 
 class PlanRequest(Overrides):
     """A planning job: a scenario and optional overrides."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "scenario": "square-prism-offset-high-friction",
+                    "goal": [0.02, 0.0, 0.0],
+                    "seed": 1,
+                    "time_limit": 2.0,
+                }
+            ]
+        }
+    )
 
     scenario: ScenarioInput
 
@@ -273,6 +299,18 @@ class BatchRequest(Overrides):
     """Many plans of one scenario. The top-level overrides apply to every item; give exactly
     one of ``items`` (overrides per plan), ``goals`` (one plan per goal) or ``grid``."""
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "scenario": "square-prism-offset-high-friction",
+                    "grid": {"pusher_friction": [0.3, 0.6], "grip_force": [9.0, 12.0]},
+                    "time_limit": 2.0,
+                }
+            ]
+        }
+    )
+
     scenario: ScenarioInput
     items: list[Overrides] | None = Field(None, min_length=1, max_length=HARD_MAX_BATCH)
     goals: list[Pose] | None = Field(None, min_length=1, max_length=HARD_MAX_BATCH)
@@ -349,6 +387,7 @@ class Health(BaseModel):
     version: str
     workers: int
     workers_alive: int
+    workers_ready: int = Field(description="Planner processes started and waiting for work.")
     queued: int
     running: int
     db: str
@@ -374,6 +413,22 @@ class InputError(Exception):
         super().__init__("; ".join(f"{f}: {r}" for f, r in errors))
 
 
+_BUILTINS: dict[str, tuple[float, Scenario]] = {}
+
+
+def builtin_scenario(name: str) -> Scenario:
+    """A built-in scenario, cached (reloaded when its file changes). Scenarios are
+    immutable, so one object may serve concurrent requests."""
+    path = assets_dir() / "scenarios" / f"{name}.json"
+    mtime = path.stat().st_mtime
+    hit = _BUILTINS.get(name)
+    if hit is not None and hit[0] == mtime:
+        return hit[1]
+    scenario = load_scenario(path)
+    _BUILTINS[name] = (mtime, scenario)
+    return scenario
+
+
 def resolve_scenario(value: str | ScenarioSpec, field: str = "scenario") -> Scenario:
     """A built-in by name (only built-ins: the API never reads arbitrary paths) or an
     inline document."""
@@ -385,7 +440,7 @@ def resolve_scenario(value: str | ScenarioSpec, field: str = "scenario") -> Scen
             [(field, f"no built-in scenario named {value!r} (built-ins: {', '.join(names)})")]
         )
     try:
-        return load_scenario(value)
+        return builtin_scenario(value)
     except ScenarioError as exc:  # a broken asset is the server's fault, but say what
         raise InputError([(f"{field}.{f}", r) for f, r in exc.errors]) from None
 

@@ -33,7 +33,7 @@ from typing import Any
 
 from server.jobs import INTERRUPTED_MESSAGE, JobStore
 
-log = logging.getLogger("prepush.server")
+log = logging.getLogger("uvicorn.error")
 
 PROGRESS_INTERVAL = 0.2
 """Seconds between progress messages a worker sends (tree edges are batched in them)."""
@@ -70,9 +70,15 @@ def finite(x: Any) -> float | None:
 
 def _worker_main(conn, index: int) -> None:  # pragma: no cover - runs in a child process
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+    with contextlib.suppress(OSError, AttributeError, ValueError):
+        # Planning yields to the API: the server stays responsive while plans run.
+        os.nice(int(os.environ.get("PREPUSH_WORKER_NICE", "5")))
     import planner.planning  # noqa: F401  (import once, before the first job)
 
-    conn.send(("ready", os.getpid()))
+    try:
+        conn.send(("ready", os.getpid()))
+    except OSError:
+        return
     while True:
         try:
             msg = conn.recv()
@@ -259,6 +265,9 @@ class WorkerPool:
 
     def alive(self) -> int:
         return sum(1 for w in self.workers if w.process.is_alive())
+
+    def ready(self) -> int:
+        return sum(1 for w in self.workers if w.ready and w.process.is_alive())
 
     async def stop(self, timeout: float = 2.0) -> None:
         self.stopping = True
@@ -602,6 +611,7 @@ class JobManager:
             "running": sum(1 for v in self._live.values() if v.status == "running"),
             "workers": self.size,
             "workers_alive": self.pool.alive() if self.pool else 0,
+            "workers_ready": self.pool.ready() if self.pool else 0,
         }
 
     # ------------------------------------------------------------------ internals

@@ -96,13 +96,32 @@ class ServerProcess:
         whatever is left of the group this fixture created."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            try:
-                os.killpg(self.process.pid, 0)
-            except (ProcessLookupError, PermissionError):
+            if not _live_members(self.process.pid):
                 return
             time.sleep(0.05)
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self.process.pid, signal.SIGKILL)
+
+
+def _live_members(pgid: int) -> list[int]:
+    """Processes of group ``pgid`` that are not zombies (exited, waiting to be reaped)."""
+    try:
+        os.killpg(pgid, 0)
+    except (ProcessLookupError, PermissionError):
+        return []
+    if not Path("/proc").is_dir():
+        return [pgid]
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        # pid (comm) state ppid pgrp ...; comm may hold spaces and parentheses.
+        fields = text[text.rindex(")") + 2 :].split()
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
 
 
 def serve_process(
@@ -151,8 +170,10 @@ def serve_process(
         while time.monotonic() < deadline and server.running:
             try:
                 r = httpx.get(f"{server.url}/api/health", timeout=2.0)
-                if r.status_code == 200 and r.json()["workers_alive"] >= 1:
-                    return server
+                if r.status_code == 200:
+                    health = r.json()
+                    if health["workers_ready"] == health["workers"]:
+                        return server
             except httpx.HTTPError:
                 pass
             time.sleep(0.1)
