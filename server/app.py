@@ -7,6 +7,7 @@ from :mod:`server.scene`. ``app.state.jobs`` is the :class:`~server.workers.JobM
 
 from __future__ import annotations
 
+import asyncio
 import collections
 import contextlib
 import json
@@ -52,7 +53,7 @@ from server.models import (
     builtin_scenario,
     resolve_scenario,
 )
-from server.workers import JobManager, QueueFullError
+from server.workers import JobManager, QueueFullError, prepare_jobs
 
 log = logging.getLogger("uvicorn.error")
 
@@ -491,12 +492,16 @@ def _api_router() -> APIRouter:
                 ]
             )
         scenario = resolve_scenario(body.scenario)
-        batch_id, ids = manager(request).submit_many(
+        # Validating many overrides takes a while: not on the event loop.
+        rows = await asyncio.to_thread(
+            prepare_jobs,
             scenario,
             body.item_changes(),
-            batch_request=body.model_dump(mode="json", exclude_none=True),
             max_time_limit=limits["max_time_limit"],
             field_prefix=lambda i: f"{kind}.{i}.",
+        )
+        batch_id, ids = manager(request).submit_prepared(
+            scenario.name, rows, batch_request=body.model_dump(mode="json", exclude_none=True)
         )
         url = f"/api/batches/{batch_id}"
         response.headers["Location"] = url

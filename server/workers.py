@@ -465,43 +465,41 @@ class JobManager:
     ) -> tuple[str | None, list[str]]:
         """Queue one job per overrides dict; a batch when ``batch_request`` is given.
         All or nothing: the overrides of every item are validated first."""
-        from server.models import apply_overrides
+        rows = prepare_jobs(
+            scenario, items, max_time_limit=max_time_limit, field_prefix=field_prefix
+        )
+        return self.submit_prepared(scenario.name, rows, batch_request=batch_request)
 
-        if len(self._queue) + len(items) > self.max_queued:
+    def submit_prepared(
+        self,
+        scenario_name: str,
+        rows: list[dict[str, Any]],
+        *,
+        batch_request: dict[str, Any] | None = None,
+    ) -> tuple[str | None, list[str]]:
+        """Queue rows made by :func:`prepare_jobs` (which may run in a thread)."""
+        if len(self._queue) + len(rows) > self.max_queued:
             raise QueueFullError(
                 f"{len(self._queue)} plans are queued; the server holds at most {self.max_queued}"
             )
-        resolved = [
-            apply_overrides(
-                scenario,
-                changes,
-                max_time_limit=max_time_limit,
-                prefix=field_prefix(i) if field_prefix else "",
-            )
-            for i, changes in enumerate(items)
-        ]
         now = time.time()
         batch_id = None if batch_request is None else _new_id()
-        rows = []
-        for i, (sc, changes) in enumerate(zip(resolved, items, strict=True)):
-            rows.append(
-                {
-                    "id": _new_id(),
-                    "batch_id": batch_id,
-                    "batch_index": None if batch_id is None else i,
-                    "scenario_name": sc.name,
-                    "scenario": sc.spec.model_dump_json(),
-                    "overrides": changes,
-                    "time_limit": float(sc.spec.planner.time_limit),
-                    "created_at": now,
-                }
-            )
+        rows = [
+            {
+                **row,
+                "id": _new_id(),
+                "batch_id": batch_id,
+                "batch_index": None if batch_id is None else i,
+                "created_at": now,
+            }
+            for i, row in enumerate(rows)
+        ]
         batch = (
             None
             if batch_id is None
             else {
                 "id": batch_id,
-                "scenario_name": scenario.name,
+                "scenario_name": scenario_name,
                 "created_at": now,
                 "size": len(rows),
                 "request": batch_request,
@@ -796,6 +794,36 @@ class JobManager:
                     live.kill_reason = live.kill_reason or "the planner did not stop in time"
                     self.pool.kill(self.pool.workers[live.worker])
                     live.cancel_sent = now  # once
+
+
+def prepare_jobs(
+    scenario,
+    items: list[dict[str, Any]],
+    *,
+    max_time_limit: float | None = None,
+    field_prefix: Callable[[int], str] | None = None,
+) -> list[dict[str, Any]]:
+    """Validate each item's overrides against the scenario (raises
+    :class:`server.models.InputError`); the rows to queue. Pure: safe in any thread."""
+    from server.models import apply_overrides
+
+    rows = []
+    for i, changes in enumerate(items):
+        sc = apply_overrides(
+            scenario,
+            changes,
+            max_time_limit=max_time_limit,
+            prefix=field_prefix(i) if field_prefix else "",
+        )
+        rows.append(
+            {
+                "scenario_name": sc.name,
+                "scenario": sc.spec.model_dump_json(),
+                "overrides": changes,
+                "time_limit": float(sc.spec.planner.time_limit),
+            }
+        )
+    return rows
 
 
 def plan_summary(plan: dict[str, Any]) -> dict[str, Any]:
