@@ -40,8 +40,9 @@ PROGRESS_INTERVAL = 0.2
 DB_PROGRESS_INTERVAL = 1.0
 """Seconds between progress writes to the database for one job."""
 CANCEL_POLL = 0.01
-REPLAY_EDGES = 200_000
-"""Tree edges kept per running job so that a late subscriber sees the whole tree."""
+REPLAY_EDGES = 20_000
+"""Tree edges kept per running job for late subscribers (~400 bytes each in memory); a
+subscriber that comes later than that sees the tree from where it joined."""
 SUBSCRIBER_QUEUE = 4096
 MAX_START_CRASHES = 3
 
