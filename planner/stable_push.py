@@ -26,12 +26,15 @@ from planner.contacts import (
 from planner.friction_cone import (
     EQUALITY_TOLERANCE,
     FACE_TOLERANCE,
+    SEPARATING_TEST_MAX_POINTS,
     WrenchCone,
     friction_polygon,
     generalized_friction_cone,
     meets_sticking_set,
     point_cone_rays,
+    separated,
     sticking_lp,
+    sticking_witness,
     sticking_wrench_vertices,
 )
 from planner.geometry import Array
@@ -224,13 +227,6 @@ class StablePushModel:
                 ok[:, i] &= off[:, col] <= EQUALITY_TOLERANCE * tol[:, 0]
         return ok
 
-    def _sticking_feasible(
-        self, required: Array, vertices: Array, rays: Array
-    ) -> tuple[bool, Array | None]:
-        """Is ``required - s`` in cone(rays) for some s in the Minkowski sum of the sticking
-        polygons (vertices (s, f, 3))? The small LP of :func:`sticking_lp`."""
-        return sticking_lp(required, rays, vertices)
-
     def feasible_pushers(self, q: Array, dq: Array) -> Array:
         """(B, P) flags: is the motion dq from q a stable push with pusher p (using the
         robust cones when a margin is set)? Accepts a single (3,) pair or a batch."""
@@ -327,6 +323,8 @@ class StablePushModel:
         for i, pusher in enumerate(self.pushers):
             if sticking.any():
                 stable, witness = meets_sticking_set(required, self.cones[i], verts)
+                if stable and witness is None:
+                    witness = sticking_witness(required, self.cones[i], verts)
             else:
                 stable, witness = self.cones[i].contains(required), required
             wrench = (
@@ -362,7 +360,9 @@ class StablePushModel:
             if alone <= mu:
                 return True
             rays = point_cone_rays(pusher, self.com, self.rho, mu)
-            return sticking_lp(required, rays, verts)[0]
+            if len(verts) > SEPARATING_TEST_MAX_POINTS:
+                return sticking_lp(required, rays, verts)[0]
+            return not separated(required, rays, verts, np.empty((0, 3)))
 
         if not feasible(_MAX_FRICTION):
             return math.inf
@@ -422,9 +422,10 @@ def segment_friction_needed(
     # The torque it cannot make, scaled like the cone's torque row.
     if excess * abs(t_x_n) / rho > EQUALITY_TOLERANCE * tol:
         return math.inf
-    if a <= tol:
-        return 0.0 if abs(b) <= tol else math.inf
-    return abs(b) / a
+    if abs(b) <= tol:
+        # No tangential force to speak of (the cone test's own tolerance).
+        return 0.0
+    return abs(b) / a if a > tol else math.inf
 
 
 def check_push(scenario: Scenario, q, dq) -> PushCheck:
