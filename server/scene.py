@@ -37,6 +37,7 @@ from server.scene_gui import SceneGui
 from server.scene_objects import (
     FRICTION_COLOR,
     GRAVITY_COLOR,
+    NET_FRICTION_COLOR,
     PhysicalScene,
     place_on_boundary,
     pusher_color,
@@ -48,7 +49,7 @@ from server.scene_views import WRENCH_SIZE, TreeView, WrenchView
 from server.scene_worker import PlanWorker
 
 DEFAULT_SCENARIO = "square-prism-offset-high-friction"
-DEBOUNCE_S = 0.2
+DEBOUNCE_S = 0.15
 FRAME_S = 1 / 30
 PLAYBACK_S = 3.0
 """A plan plays in about this long, whatever its number of steps."""
@@ -148,8 +149,9 @@ class LiveScene:
             section_color=(190, 190, 200),
         )
         cam = s.initial_camera
-        cam.position = (0.07, -0.4, 0.13)
-        cam.look_at = (0.07, 0.0, 0.0)
+        # Centred right of the content: the GUI panel covers the right of the window.
+        cam.position = (0.1, -0.42, 0.11)
+        cam.look_at = (0.1, 0.0, 0.0)
         cam.up = (0.0, 0.0, 1.0)
         cam.near = 0.002
         cam.fov = math.radians(50)
@@ -240,7 +242,9 @@ class LiveScene:
     def _on_stop(self, _payload) -> None:
         self._deadline = None
         self.worker.cancel()
-        self._set_status(state="stopping")
+        if self.status.get("state") == "planning":
+            self._set_status(state="stopping")
+            self._render_stats()
 
     def _start_plan(self) -> None:
         overrides: dict[str, Any] = {}
@@ -272,7 +276,7 @@ class LiveScene:
         if kind == "progress":
             self._on_progress(data)
         elif kind == "done":
-            self._on_done(Plan.model_validate_json(data))
+            self._on_done(Plan.model_validate_json(data["plan"]), data["stopped_by"])
         elif kind == "error":
             self._set_status(state="error", found=False, reason=str(data).splitlines()[-1])
             self._render_stats()
@@ -299,7 +303,7 @@ class LiveScene:
         )
         self._render_stats()
 
-    def _on_done(self, plan: Plan) -> None:
+    def _on_done(self, plan: Plan, stopped_by: str | None = None) -> None:
         self.plan = plan
         self.gui.progress.value = 100.0
         if plan.history:
@@ -307,26 +311,27 @@ class LiveScene:
             c = [h.cost for h in plan.history] + [plan.history[-1].cost]
             self.gui.cost_plot.data = (np.asarray(t), np.asarray(c))
             self.gui.cost_plot.visible = True
-        stopped = plan.reason == "cancelled"
+        if plan.found:
+            self._load_playback(plan)
+        stopped = stopped_by == "user"
+        reason = "first plan (stop at first plan)" if stopped_by == "first plan" else plan.reason
+        now = time.perf_counter()
         self._set_status(
-            state="finished" if not stopped else "stopped",
+            state="stopped" if stopped else "finished",
             found=plan.found,
-            reason=plan.reason,
+            reason=reason,
             planning_time_s=plan.planning_time_s,
             nodes=plan.tree_size,
             iterations=plan.iterations,
             switch_overs=plan.switch_overs if plan.found else None,
             best_cost=plan.cost,
             pushes=[p.pusher for p in plan.pushes],
+            # from the last edit (or the Plan click) to the re-planned scene on its way
+            latency_s=None if self._edit_time is None else now - self._edit_time,
+            finished_at=time.time(),
         )
-        if plan.found:
-            self._load_playback(plan)
-        self._render_stats()
-        with self._lock:
-            if self._edit_time is not None:
-                self.status["latency_s"] = time.perf_counter() - self._edit_time
-            self.status["finished_at"] = time.time()
         self._edit_time = None
+        self._render_stats()
 
     def _render_stats(self) -> None:
         s = self.status
@@ -676,10 +681,17 @@ class LiveScene:
         slip = check.slip_velocity
         speed = np.linalg.norm(slip, axis=1)
         pts = check.finger_points
-        for i in np.flatnonzero(~check.sticking & (speed > 0)):
+        sliding = np.flatnonzero(~check.sticking & (speed > 0))
+        net = np.zeros(2)
+        for i in sliding:  # each point's sliding friction on the object, magnified 4x
             fr = -mu_n * slip[i] / speed[i]
-            arrows.append([xyz(pts[i], y_front)[0], xyz(pts[i] + fr * k, y_front)[0]])
+            net += fr
+            arrows.append([xyz(pts[i], y_front)[0], xyz(pts[i] + 4 * fr * k, y_front)[0]])
             colors.append(FRICTION_COLOR)
+        if len(sliding):  # and their sum, from the finger centre, true scale
+            c = np.asarray(spec.fingers.center, dtype=float)
+            arrows.append([xyz(c, y_front - 1e-3)[0], xyz(c + net * k, y_front - 1e-3)[0]])
+            colors.append(NET_FRICTION_COLOR)
         com = geometry.to_gripper(q, scenario.com[None])[0]
         weight = scenario.mass * spec.gravity
         arrows.append([xyz(com, y_front)[0], xyz(com + np.array([0.0, -weight * k]), y_front)[0]])
@@ -812,6 +824,12 @@ async def scene_lifespan(app, host: str = "127.0.0.1", scenario=None, port: int 
         port = int(os.environ.get("PREPUSH_SCENE_PORT", "0"))
     scene = await asyncio.to_thread(LiveScene, host=host, port=port, scenario=scenario)
     app.state.scene = scene
+    shown = "localhost" if host in ("0.0.0.0", "") else host
+    print(
+        "prepush: live scene at /scene/ on the API's address "
+        f"(viser's own server: http://{shown}:{scene.viser_port}/)",
+        flush=True,
+    )
     try:
         yield scene
     finally:

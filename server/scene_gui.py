@@ -117,7 +117,7 @@ class SceneGui:
             self.auto = gui.add_checkbox(
                 "Re-plan on change",
                 initial_value=True,
-                hint="Re-plan 0.2 s after the last change, cancelling the running plan.",
+                hint="Re-plan 0.15 s after the last change, cancelling the running plan.",
             )
             self.plan = gui.add_button("Plan", icon=viser.Icon.PLAYER_PLAY, color="green")
             self.plan.on_click(lambda e: post("plan", None))
@@ -131,7 +131,8 @@ class SceneGui:
                     {"label": "time (s)"},
                     {"label": "best cost", "stroke": "#1f77b4", "width": 2},
                 ),
-                title="best cost vs time",
+                title="best cost vs planning time (s)",
+                scales={"x": {"time": False}},
                 aspect=2.0,
                 visible=False,
             )

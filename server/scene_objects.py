@@ -37,6 +37,7 @@ GOAL_COLOR = (60, 200, 90)
 FINGER_COLOR = (150, 155, 170)
 PAD_COLOR = (200, 160, 60)
 FRICTION_COLOR = (230, 60, 60)
+NET_FRICTION_COLOR = (160, 0, 0)
 STICK_COLOR = (255, 200, 0)
 GRAVITY_COLOR = (120, 120, 120)
 
@@ -122,6 +123,23 @@ def prism_mesh(profile: np.ndarray, thickness: float) -> trimesh.Trimesh:
     mesh = trimesh.Trimesh(verts, faces, process=False)
     trimesh.repair.fix_normals(mesh)
     return mesh
+
+
+def display_mesh(spec: ScenarioSpec, profile: np.ndarray) -> trimesh.Trimesh:
+    """The scenario's display mesh (``object.mesh`` under assets/, object frame, metres,
+    Y along the thickness) if it loads, else the profile extruded to the thickness."""
+    if spec.object.mesh:
+        from planner.scenario import assets_dir
+
+        path = (assets_dir() / spec.object.mesh).resolve()
+        if path.is_file() and assets_dir().resolve() in path.parents:
+            try:
+                mesh = trimesh.load(path, force="mesh")
+                if isinstance(mesh, trimesh.Trimesh) and len(mesh.faces):
+                    return mesh
+            except Exception:  # a broken file: fall back to the extrusion
+                pass
+    return prism_mesh(profile, spec.object.thickness)
 
 
 def outline_segments(profile: np.ndarray, y: float) -> np.ndarray:
@@ -224,7 +242,7 @@ class PhysicalScene:
     # -- building
 
     def clear(self) -> None:
-        for h in self.handles:
+        for h in reversed(self.handles):  # children before their parents
             h.remove()
         self.handles.clear()
         self.pusher_nodes = []
@@ -246,7 +264,7 @@ class PhysicalScene:
         t = spec.object.thickness
         profile = scenario.profile
         self._add_fingers(spec)
-        mesh = prism_mesh(profile, t)
+        mesh = display_mesh(spec, profile)
         # Start pose outline and the object itself.
         self._keep(
             self.scene.add_line_segments(
@@ -470,9 +488,9 @@ class PhysicalScene:
                     "/forces/arrows",
                     forces,
                     np.asarray(colors, dtype=np.uint8),
-                    shaft_radius=4e-4,
-                    head_radius=1.2e-3,
-                    head_length=2.5e-3,
+                    shaft_radius=6e-4,
+                    head_radius=1.8e-3,
+                    head_length=3.5e-3,
                 )
             )
         if len(sticking):

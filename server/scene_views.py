@@ -17,8 +17,8 @@ from server.scene_objects import GOAL_COLOR, PALETTE, pusher_color
 CHUNK = 2000
 """Tree segments per scene node: only the open chunk is ever resent."""
 
-CSPACE_ORIGIN = np.array([0.2, 0.0, 0.0])
-WRENCH_ORIGIN = np.array([-0.15, 0.0, 0.0])
+CSPACE_ORIGIN = np.array([0.17, 0.0, 0.0])
+WRENCH_ORIGIN = np.array([-0.13, 0.0, 0.0])
 WRENCH_SIZE = 0.05
 """Length of the drawn cone rays and of the largest wrench arrow, m."""
 
@@ -67,16 +67,25 @@ class TreeView:
         return (p - self.center) * self.scale
 
     def setup(self, rho: float, start, goal, low, high, labels: list[str]) -> None:
-        """Axes box, start and goal for a scenario; clears the tree."""
+        """Axes box, start and goal for a scenario; clears the tree.
+
+        The box frames the start-goal region (padded, within the workspace ``low``/``high``)
+        rather than the whole workspace: that is where the tree grows."""
         self.clear()
         for h in self.static:
             h.remove()
         self.static = []
         self.rho = rho
-        lo = np.array([low[0], rho * low[2], low[1]])
-        hi = np.array([high[0], rho * high[2], high[1]])
+
+        def metric(q) -> np.ndarray:
+            return np.array([q[0], rho * q[2], q[1]], dtype=float)
+
+        s_m, g_m = metric(start), metric(goal)
+        pad = max(0.5 * float(np.linalg.norm(g_m - s_m)), 0.01)
+        lo = np.maximum(np.minimum(s_m, g_m) - pad, metric(low))
+        hi = np.minimum(np.maximum(s_m, g_m) + pad, metric(high))
         self.center = 0.5 * (lo + hi)
-        self.scale = 0.1 / float(np.max(hi - lo))
+        self.scale = 0.09 / float(np.max(hi - lo))
         box_lo, box_hi = (lo - self.center) * self.scale, (hi - self.center) * self.scale
         add = self.scene
         self.static.append(

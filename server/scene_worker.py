@@ -3,10 +3,11 @@
 Planning is CPU-bound Python: run in the server's process it would stall viser's and
 uvicorn's event loops. The scene sends jobs ``(job, scenario JSON, overrides)`` to a spawned
 worker process, which streams ``("progress", job, dict)`` and ends each job with
-``("done", job, plan JSON)`` or ``("error", job, message)``. The override ``first_plan``
-stops a job at its first plan that reaches the goal (live tuning). A shared integer holds the job
-the scene wants: the planner's ``should_stop`` compares against it, so starting a new job
-or pressing Stop cancels the running one within one planner iteration.
+``("done", job, {"plan": JSON, "stopped_by": None | "user" | "first plan"})`` or
+``("error", job, message)``. The override ``first_plan`` stops a job at its first plan that
+reaches the goal (live tuning). A shared integer holds the job the scene wants: the
+planner's ``should_stop`` compares against it, so starting a new job or pressing Stop
+cancels the running one within one planner iteration.
 """
 
 from __future__ import annotations
@@ -63,7 +64,13 @@ def worker_main(requests, results, wanted) -> None:
             plan = plan_regrasp(
                 scenario, on_progress=on_progress, should_stop=should_stop, **overrides
             )
-            results.put(("done", job, plan.model_dump_json()))
+            if wanted.value != job:
+                stopped_by = "user"
+            elif first_plan and found[0] and plan.reason == "cancelled":
+                stopped_by = "first plan"
+            else:
+                stopped_by = None
+            results.put(("done", job, {"plan": plan.model_dump_json(), "stopped_by": stopped_by}))
         except ScenarioError as exc:
             results.put(("error", job, str(exc)))
         except Exception:  # report, keep serving

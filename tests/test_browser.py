@@ -1,0 +1,140 @@
+"""End to end in a real browser: Debian's headless Chromium, driven by Playwright for Python.
+
+``prepush serve`` runs with the live scene (HDRI off: software rendering stalls on it); the
+test opens the landing page, follows it to the scene, waits for the 3D canvas, nudges the
+finger-friction slider, clicks Plan, and checks that the stats panel reports a finished
+plan that ``GET /scene/state`` confirms. A screenshot goes to ``test-artifacts/``.
+
+Without a browser the test skips, except in CI (``CI=true``) where it fails.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from conftest import serve_process
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+
+SCENARIO = "square-prism-offset-high-friction"
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+CHROMIUM_FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+
+
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def _unavailable(reason: str):
+    if _in_ci():
+        pytest.fail(f"browser test cannot run in CI: {reason}")
+    pytest.skip(reason)
+
+
+def chromium_path() -> str:
+    """Debian's chromium (``PREPUSH_CHROMIUM`` overrides); never a downloaded browser."""
+    for candidate in (
+        os.environ.get("PREPUSH_CHROMIUM"),
+        shutil.which("chromium"),
+        "/usr/bin/chromium",
+    ):
+        if candidate and Path(candidate).exists():
+            return candidate
+    _unavailable("no chromium found (apt-get install chromium, or set PREPUSH_CHROMIUM)")
+    raise AssertionError("unreachable")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    executable = chromium_path()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _unavailable("playwright for Python is not installed")
+    with sync_playwright() as p:
+        try:
+            b = p.chromium.launch(executable_path=executable, headless=True, args=CHROMIUM_FLAGS)
+        except Exception as exc:  # the browser is there but does not start
+            _unavailable(f"chromium at {executable} did not start: {exc}")
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def scene_server(tmp_path_factory):
+    db = tmp_path_factory.mktemp("scene") / "jobs.db"
+    server = serve_process(
+        db,
+        scene=True,
+        scenario=SCENARIO,
+        env={"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"},
+    )
+    yield server
+    server.stop()
+
+
+def _state(server) -> dict:
+    r = httpx.get(f"{server.url}/scene/state", timeout=10)
+    r.raise_for_status()
+    return r.json()
+
+
+def _wait_finished(server, after_job: int, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        st = _state(server)
+        if st["job"] > after_job and st["state"] == "finished":
+            return st
+        time.sleep(0.05)
+    raise AssertionError(f"no finished plan after job {after_job}: {_state(server)}")
+
+
+def test_scene_plans_in_the_browser(browser, scene_server):
+    first = _wait_finished(scene_server, 0)  # the plan the scene makes on start
+    assert first["scenario"]["name"] == SCENARIO
+
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(scene_server.url + "/")
+    page.get_by_role("link", name=re.compile("Live 3D scene")).click()
+    page.wait_for_url("**/scene/")
+    page.wait_for_selector("canvas", timeout=30_000)
+    # A late joiner sees the current state: the start-up plan is in the stats panel.
+    page.get_by_text(re.compile(r"finished — plan found · job \d+")).wait_for(timeout=30_000)
+
+    # The first slider of the panel is the finger friction (Grasp folder).
+    slider = page.get_by_role("slider").first
+    assert slider.get_attribute("aria-valuemax") == "1.5"
+    before = _state(scene_server)
+    mu = before["scenario"]["finger_friction"]
+    slider.press("ArrowRight")
+    edited = _wait_finished(scene_server, before["job"])  # re-planned on its own
+    assert edited["scenario"]["finger_friction"] == pytest.approx(mu + 0.01)
+
+    page.get_by_role("button", name="Plan", exact=True).click()
+    planned = _wait_finished(scene_server, edited["job"])
+    stats = page.get_by_text(re.compile(rf"finished — plan found · job {planned['job']}\b"))
+    stats.wait_for(timeout=30_000)
+
+    assert planned["found"] is True
+    assert planned["nodes"] >= 2
+    assert planned["scenario"]["finger_friction"] == pytest.approx(mu + 0.01)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.wait_for_timeout(1500)  # let the playback reach the goal
+    page.screenshot(path=str(ARTIFACTS / "scene-browser.png"))
+    page.close()

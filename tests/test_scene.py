@@ -1,0 +1,125 @@
+"""The live scene without a browser: a :class:`LiveScene` in-process (viser on an ephemeral
+port, its planning worker process), driven by the events its GUI callbacks post."""
+
+from __future__ import annotations
+
+import json
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from server.scene_objects import place_on_boundary, prism_mesh, theta_of, wxyz
+
+SCENARIO = "square-prism-offset-high-friction"
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from planner.scenario import load_scenario
+    from server.scene import LiveScene
+
+    quick = load_scenario(SCENARIO).with_changes(planner={"time_limit": 1.0})
+    s = LiveScene(port=0, scenario=quick, envmap=False)
+    yield s
+    s.stop()
+
+
+def wait_finished(scene, after: int, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        st = scene.state()
+        if st["job"] > after and st["state"] in ("finished", "stopped", "error"):
+            return st
+        time.sleep(0.02)
+    raise AssertionError(f"no plan after job {after}: {scene.state()}")
+
+
+def test_geometry_helpers():
+    profile = np.array([[-0.05, -0.0125], [0.05, -0.0125], [0.05, 0.0125], [-0.05, 0.0125]])
+    mesh = prism_mesh(profile, 0.025)
+    assert mesh.is_watertight
+    assert mesh.volume == pytest.approx(0.1 * 0.025 * 0.025)
+    l_profile = np.array([[0, 0], [0.04, 0], [0.04, 0.01], [0.01, 0.01], [0.01, 0.03], [0, 0.03]])
+    assert prism_mesh(l_profile, 0.01).volume == pytest.approx(0.0006 * 0.01)
+    for t in (-2.0, 0.0, 0.3, 1.5):
+        assert theta_of(wxyz(t)) == pytest.approx(t)
+    # 10 mm pusher centred 5 mm along the bottom edge: pushed inside the edge
+    seg = place_on_boundary(profile, 0.005, 0.01)["segment"]
+    assert seg == [[-0.05, -0.0125], [-0.04, -0.0125]]
+    assert "point" in place_on_boundary(profile, 0.1 + 0.0125, 0.0)
+
+
+def test_edits_replan_and_bad_input_is_refused(scene):
+    first = wait_finished(scene, 0)
+    assert first["found"] is True
+
+    scene.post("edit", {"fingers": {"friction": 0.42}})
+    scene.post("edit", {"fingers": {"grip_force": 8.0}})  # debounced into one re-plan
+    st = wait_finished(scene, first["job"])
+    assert st["job"] == first["job"] + 1
+    assert st["scenario"]["finger_friction"] == 0.42
+    assert st["scenario"]["grip_force"] == 8.0
+    assert st["latency_s"] is not None
+
+    scene.post("edit", {"fingers": {"friction": -1.0}})  # refused, named field
+    time.sleep(0.3)
+    assert "fingers.friction" in scene.gui.errors.content
+    assert scene.state()["scenario"]["finger_friction"] == 0.42
+
+    bad = SimpleNamespace(name="bad.json", content=b'{"name": "x"}')
+    scene.post("upload", bad)
+    time.sleep(0.3)
+    assert "upload refused" in scene.gui.errors.content
+
+
+def test_pushers_goal_and_upload(scene):
+    job = scene.state()["job"]
+    scene.post("pusher_edit", (0, {"friction": 0.8}))
+    st = wait_finished(scene, job)
+    assert st["scenario"]["pushers"][0]["friction"] == 0.8
+
+    scene.gui.length.value = 0.0  # a point pusher ...
+    scene.gui.position.value = 50.0  # ... 50 mm along the boundary (bottom edge)
+    scene.post("pusher_button", "Add")
+    st = wait_finished(scene, st["job"])
+    assert [p["name"] for p in st["scenario"]["pushers"]][-1] == "pusher4"
+    assert scene.scenario.spec.pushers[-1].point == pytest.approx((0.0, -0.0125))
+
+    scene.gui.selected.value = "pusher4"
+    scene.post("pusher_button", "Remove")
+    st = wait_finished(scene, st["job"])
+    assert len(st["scenario"]["pushers"]) == 3
+
+    gizmo = SimpleNamespace(position=(0.01, 0.0, 0.002), wxyz=wxyz(0.1))
+    scene.post("goal_drag", gizmo)
+    st = wait_finished(scene, st["job"])
+    assert st["scenario"]["goal"] == pytest.approx([0.01, 0.002, 0.1])
+    assert scene.gui.goal_t.value == pytest.approx(np.degrees(0.1), abs=0.01)
+
+    spec = scene.scenario.spec.model_dump(mode="json")
+    spec["name"] = "my-upload"
+    up = SimpleNamespace(name="my.json", content=json.dumps(spec).encode())
+    scene.post("upload", up)
+    st = wait_finished(scene, st["job"])
+    assert st["scenario"]["name"] == "my-upload"
+    assert "my-upload" in scene.gui.scenario.options
+
+    scene.post("load", SCENARIO)
+    st = wait_finished(scene, st["job"])
+    assert st["scenario"]["pushers"][0]["friction"] == 0.6  # the built-in again
+
+
+def test_stop_and_playback(scene):
+    job = scene.state()["job"]
+    scene.post("plan")
+    st = wait_finished(scene, job)
+    assert st["found"] and len(scene.poses) >= 2
+    scene.post("step", 1)
+    time.sleep(0.3)
+    assert "step 1 /" in scene.gui.step_info.content
+    assert scene.wrench.handles  # the cone and wrenches of step 1 are drawn
+    scene.post("stop")  # nothing running: the finished state stays
+    time.sleep(0.2)
+    assert scene.state()["state"] == "finished"
