@@ -1,0 +1,253 @@
+"""Independent replay of plans in MuJoCo (``prepush verify``): real MuJoCo, short plans."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from planner import geometry
+from planner.cli import main
+from planner.plan import Plan, Push, pose_error
+from planner.planning import plan_regrasp
+from planner.replay import (
+    ReplaySettings,
+    build_model,
+    closed_form_hold_force,
+    gravity_hold_threshold,
+    replay_plan,
+)
+from planner.replay.run import PushProfile
+from planner.scenario import Scenario, load_scenario
+from planner.stable_push import StablePushModel
+
+mujoco = pytest.importorskip("mujoco")
+
+SQUARE = "square-prism-offset-high-friction"
+
+
+def straight_plan(scenario: Scenario, pusher: str, end, steps: int) -> Plan:
+    """A plan by hand: one push moving the object linearly from the start to ``end``."""
+    start = np.asarray(scenario.start, dtype=float)
+    poses = [
+        tuple(float(v) for v in start + (np.asarray(end) - start) * j / steps)
+        for j in range(steps + 1)
+    ]
+    spec = next(p for p in scenario.spec.pushers if p.name == pusher)
+    pts = np.asarray(spec.segment if spec.segment is not None else [spec.point], dtype=float)
+    push = Push(
+        pusher=pusher,
+        poses=poses,
+        pusher_path=[
+            [tuple(float(v) for v in p) for p in geometry.to_gripper(np.asarray(q), pts)]
+            for q in poses
+        ],
+        sticking_points=[0] * steps,
+    )
+    return Plan(
+        scenario=scenario.spec,
+        start=tuple(start),
+        goal=poses[-1],
+        found=True,
+        pushes=[push],
+        final_pose=poses[-1],
+        final_error=pose_error(poses[-1], poses[-1]),
+    )
+
+
+def with_pushers(scenario: Scenario, **changes) -> Scenario:
+    pushers = [{**p.model_dump(mode="json"), **changes} for p in scenario.spec.pushers]
+    return scenario.with_changes(pushers=pushers)
+
+
+@pytest.fixture(scope="module")
+def square() -> Scenario:
+    return load_scenario(SQUARE)
+
+
+@pytest.fixture(scope="module")
+def side_push(square) -> Plan:
+    return straight_plan(square, "left", (0.008, 0.0, 0.0), 8)
+
+
+@pytest.fixture(scope="module")
+def side_push_report(side_push):
+    return replay_plan(side_push)
+
+
+def test_model_follows_the_recipe(square):
+    rm = build_model(square)
+    m = rm.model
+    assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    assert m.opt.impratio == pytest.approx(10)
+    assert m.opt.noslip_iterations == 10
+    assert m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert m.opt.timestep == pytest.approx(5e-4)
+    # Contacts only as explicit pairs, each with the recipe's solref/solimp and friction.
+    assert m.npair > 0 and np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)
+    np.testing.assert_allclose(m.pair_solref, np.tile([0.002, 1.0], (m.npair, 1)))
+    np.testing.assert_allclose(m.pair_solimp, np.tile([0.99, 0.999, 1e-4, 0.5, 2], (m.npair, 1)))
+    mus = set(np.round(m.pair_friction[:, 0], 6))
+    assert mus == {square.spec.fingers.friction, square.spec.pushers[0].friction}
+    # 19 pad spheres a finger, the first at the patch centre.
+    pads = [m.geom(g).name for g in range(m.ngeom) if m.geom(g).name.endswith("_pad")]
+    assert len(pads) == 38
+    # The object's joints are q = (x, z, theta): its frame follows R(theta) of DESIGN.md.
+    data = mujoco.MjData(m)
+    q = np.array([0.01, -0.004, 0.3])
+    data.qpos[rm.object_qpos] = q
+    mujoco.mj_kinematics(m, data)
+    body = m.body("object").id
+    xmat = data.xmat[body].reshape(3, 3)
+    np.testing.assert_allclose(xmat[[0, 2]][:, [0, 2]], geometry.rotation(q[2]), atol=1e-12)
+    np.testing.assert_allclose(data.xpos[body][[0, 2]], q[:2], atol=1e-12)
+
+
+def test_push_profile_rests_at_turns_and_hits_every_pose():
+    poses = np.array([[0, 0, 0], [1e-3, 0, 0], [2e-3, 0, 0], [2e-3, 1e-3, 0]], dtype=float)
+    prof = PushProfile(poses, step_duration=0.1, ramp=0.05)
+    assert [(a, n) for a, n, _, _ in prof.runs] == [(0, 2), (2, 1)]  # cut at the 90 deg turn
+    assert prof.duration == pytest.approx(0.25 + 0.15)
+    for t, want in ((0.0, poses[0]), (0.25, poses[2]), (prof.duration, poses[3])):
+        q, v = prof.at(t)
+        np.testing.assert_allclose(q, want, atol=1e-12)
+        np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    _, v = prof.at(0.125)  # cruise: one step per step_duration
+    np.testing.assert_allclose(v, [0.01, 0, 0])
+    q0, v = prof.step(0.01, 5e-4)
+    np.testing.assert_allclose(q0 + 5e-4 * v, prof.at(0.01 + 5e-4)[0], atol=1e-15)
+
+
+def test_stable_side_push_passes(side_push_report):
+    r = side_push_report
+    assert r.passed and r.verdict == "passed", r.reason
+    assert r.final_error["position_m"] < 5e-4
+    assert r.final_error["angle_rad"] < math.radians(0.5)
+    assert r.max_pusher_slip_m < 5e-5
+    (push,) = r.pushes
+    assert push.grasp_kept and push.min_margin == pytest.approx(0.63, abs=0.05)
+    # Time-averaged pusher force: it carries the weight and the fingers' sliding friction
+    # (2 mu_f F_grip = 9 N) along +X of the object frame.
+    fx, fz, _ = push.mean_wrench
+    assert fz == pytest.approx(square_weight(), rel=0.1)
+    assert fx == pytest.approx(9.0, rel=0.15)
+    d = r.to_dict()
+    assert {"passed", "final_error", "max_pusher_slip_m", "pushes"} <= set(d)
+    assert set(d["final_error"]) == {"position_m", "angle_rad"}
+    json.dumps(d)
+
+
+def square_weight() -> float:
+    s = load_scenario(SQUARE)
+    return s.mass * s.spec.gravity
+
+
+def test_pusher_friction_far_below_need_fails_by_slip(square):
+    weak = with_pushers(square, friction=0.1)  # the side push needs about 0.22
+    assert StablePushModel(weak).check(weak.start, [1e-3, 0, 0]).pushers[0].margin < 0
+    r = replay_plan(straight_plan(weak, "left", (0.008, 0.0, 0.0), 8))
+    assert not r.passed and r.verdict == "failed"
+    assert "slipped" in r.pushes[0].reason and "push 1 (left)" in r.reason
+    assert r.max_pusher_slip_m > 1e-3
+    assert r.final_error["position_m"] > 1e-3
+
+
+def test_line_pusher_that_cannot_balance_the_torque_fails(square):
+    # Only the top quarter of the left face pushes: the line of the needed force passes
+    # below it, so the object turns in the grasp.
+    short = square.with_changes(
+        pushers=[
+            {"name": "top-left", "segment": [[-0.05, 0.006], [-0.05, 0.0125]], "friction": 0.6}
+        ]
+    )
+    check = StablePushModel(short).check(short.start, [1e-3, 0, 0])
+    assert not check.stable
+    r = replay_plan(straight_plan(short, "top-left", (0.006, 0.0, 0.0), 6))
+    assert not r.passed
+    assert r.final_error["angle_rad"] > math.radians(0.5)
+    assert "off the plan" in r.reason
+
+
+def test_gravity_hold_threshold_matches_closed_form(square):
+    result = gravity_hold_threshold(square, rel_tol=0.01)
+    assert result.closed_form == pytest.approx(
+        square.mass * square.spec.gravity / (2 * square.spec.fingers.friction)
+    )
+    assert result.closed_form == closed_form_hold_force(square)
+    assert abs(result.ratio - 1.0) < 0.05
+
+
+def test_close_to_the_friction_boundary_is_marginal(side_push):
+    # The side push spares 63% of the pusher friction; asking for 70% makes it marginal.
+    r = replay_plan(side_push, ReplaySettings(marginal_margin=0.7))
+    assert r.passed and r.verdict == "marginal"
+    assert "spares only" in r.reason
+    assert r.to_dict()["verdict"] == "marginal"
+
+
+def test_a_planned_regrasp_replays():
+    scenario = load_scenario(SQUARE).with_changes(planner={"seed": 1, "time_limit": 2.0})
+    plan = plan_regrasp(scenario)
+    assert plan.found
+    r = replay_plan(plan)
+    assert r.verdict in ("passed", "marginal"), r.reason
+    assert r.final_error["position_m"] < 5e-4
+    assert r.final_error["angle_rad"] < math.radians(0.5)
+    assert all(p.max_slip_m < 5e-5 for p in r.pushes)
+
+
+def test_verify_command_json_and_exit_status(tmp_path, capsys, square):
+    path = tmp_path / "plan.json"
+    straight_plan(square, "left", (0.004, 0.0, 0.0), 4).save(path)
+    assert main(["verify", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["passed"] is True
+    assert set(out["final_error"]) == {"position_m", "angle_rad"}
+    assert len(out["pushes"]) == 1 and out["pushes"][0]["pusher"] == "left"
+
+    weak = tmp_path / "weak.json"
+    straight_plan(with_pushers(square, friction=0.1), "left", (0.004, 0.0, 0.0), 4).save(weak)
+    assert main(["verify", str(weak)]) == 1
+    text = capsys.readouterr().out
+    assert "FAILED" in text and "slipped" in text
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (None, "no such plan file"),
+        ("{not json", "is not JSON"),
+        ('{"hello": 1}', "is not a plan"),
+    ],
+)
+def test_verify_command_refuses_bad_input(tmp_path, capsys, content, message):
+    path = tmp_path / "plan.json"
+    if content is not None:
+        path.write_text(content)
+    assert main(["verify", str(path)]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_verify_command_refuses_a_plan_without_pushes(tmp_path, capsys, square):
+    path = tmp_path / "none.json"
+    Plan(
+        scenario=square.spec, start=(0, 0, 0), goal=(0.02, 0, 0), found=False, reason="time limit"
+    ).save(path)
+    assert main(["verify", str(path)]) == 2
+    assert "no pushes" in capsys.readouterr().err
+
+
+def test_planner_imports_without_mujoco():
+    code = (
+        "import sys; sys.modules['mujoco'] = None\n"
+        "import planner.replay, planner.cli, planner.plan\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
