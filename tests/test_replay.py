@@ -251,3 +251,13 @@ def test_planner_imports_without_mujoco():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_bench_summary(square):
+    from planner.replay import replay_summary
+
+    none = Plan(scenario=square.spec, start=(0, 0, 0), goal=(0.02, 0, 0), found=False)
+    assert replay_summary(none)["verdict"] == "none"
+    s = replay_summary(straight_plan(square, "left", (0.003, 0.0, 0.0), 3))
+    assert s["verdict"] == "passed" and s["cell"].startswith("pass ")
+    assert s["final_error_mm"] < 0.5 and s["max_slip_mm"] < 0.05

@@ -5,7 +5,13 @@ MuJoCo is imported lazily inside the functions, so ``planner`` imports without i
 
 from planner.replay.hold import HoldResult, closed_form_hold_force, gravity_hold_threshold
 from planner.replay.model import ReplayModel, build_model, model_xml
-from planner.replay.run import PushReport, ReplayReport, ReplaySettings, replay_plan
+from planner.replay.run import (
+    PushReport,
+    ReplayReport,
+    ReplaySettings,
+    replay_plan,
+    replay_summary,
+)
 from planner.replay.verify import format_report, load_plan, verify_main
 
 __all__ = [
@@ -21,5 +27,6 @@ __all__ = [
     "load_plan",
     "model_xml",
     "replay_plan",
+    "replay_summary",
     "verify_main",
 ]

@@ -404,3 +404,21 @@ def replay_plan(
         wall_s=time.perf_counter() - t_wall,
         settings=cfg,
     )
+
+
+def replay_summary(plan: Plan, settings: ReplaySettings | None = None) -> dict:
+    """What ``prepush bench --verify`` shows for one plan: the verdict, the final error in
+    mm and degrees, the worst pusher slip in mm, the reason, and ``cell`` (one short table
+    cell). A plan without pushes gives verdict "none"."""
+    if not plan.found or not plan.pushes:
+        return {"verdict": "none", "passed": False, "cell": "-", "reason": "no plan"}
+    r = replay_plan(plan, settings)
+    return {
+        "verdict": r.verdict,
+        "passed": r.passed,
+        "final_error_mm": r.final_error["position_m"] * 1e3,
+        "final_error_deg": math.degrees(r.final_error["angle_rad"]),
+        "max_slip_mm": r.max_pusher_slip_m * 1e3,
+        "reason": r.reason,
+        "cell": r.short(),
+    }
