@@ -134,6 +134,13 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     assert planned["found"] is True
     assert planned["nodes"] >= 2
     assert planned["scenario"]["finger_friction"] == pytest.approx(mu + 0.01)
+    # A second browser watching at the same time sees the same plan.
+    other = browser.new_page(viewport={"width": 800, "height": 600})
+    other.goto(scene_server.url + "/scene/")
+    other.get_by_text(re.compile(rf"· job {planned['job']}\b")).wait_for(timeout=30_000)
+    assert _state(scene_server)["clients"] == 2
+    other.close()
+
     ARTIFACTS.mkdir(exist_ok=True)
     page.wait_for_timeout(1500)  # let the playback reach the goal
     page.screenshot(path=str(ARTIFACTS / "scene-browser.png"))
