@@ -110,7 +110,9 @@ class PlannerSettings(_Model):
     length_weight: Finite = Field(10.0, ge=0, description="Cost per metre of path.")
     margin: Finite = Field(0.0, ge=0, lt=1, description="Friction fraction a step must spare.")
     near_radius: Finite = Field(5e-3, gt=0, description="RRT* neighbourhood, m.")
-    temperature: Finite = Field(1e-3, gt=0, description="Initial T-RRT temperature.")
+    temperature: Finite = Field(
+        0.05, gt=0, description="Initial T-RRT temperature (per unit of normalised cost)."
+    )
     temperature_rate: Finite = Field(2.0, gt=1)
     max_fails: int = Field(20, ge=1, description="Transition fails before heating.")
     workspace: tuple[Point2, Point2] | None = Field(

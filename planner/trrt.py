@@ -33,6 +33,8 @@ StateValidator = Callable[[Array], Array]
 NO_LABEL = -1
 # Unit steps of an extension checked per batch call after the first two.
 _CHUNK = 8
+# Unit steps towards the goal checked ahead for each goal-extension candidate.
+_GOAL_LOOKAHEAD = 12
 
 
 @dataclass(frozen=True)
@@ -54,8 +56,11 @@ class TRRTSettings:
     near_count: int = 12
     max_extend_steps: int = 60
     goal_candidates: int = 8
+    goal_region_bias: float = 0.1
+    """Probability of sampling around the goal (normal, ``goal_region_sigma`` in metric)."""
+    goal_region_sigma: float = 5e-3
     """Nodes near the goal (and as many random ones) tried for a goal-biased extension."""
-    temperature: float = 1e-3
+    temperature: float = 0.05
     temperature_rate: float = 2.0
     max_fails: int = 20
     bounds_low: tuple[float, float, float] = (-0.05, -0.05, -math.pi)
@@ -370,8 +375,16 @@ class TRRTStar:
             if on_progress is not None and now - last_report >= s.progress_every:
                 report()
             it += 1
-            if self.rng.random() < s.goal_bias:
-                target, parent = goal, self._goal_parent(tree, nn, goal)
+            u = self.rng.random()
+            if u < s.goal_bias:
+                path = tree.path(*best)[0] if best is not None else []
+                target, parent = goal, self._goal_parent(tree, nn, goal, np.asarray(path))
+            elif u < s.goal_bias + s.goal_region_bias:
+                # The last pushes must arrive along a stable direction, rarely the
+                # straight one: denser samples around the goal give them somewhere to
+                # start from.
+                target = goal + self.rng.normal(0.0, s.goal_region_sigma, 3) / self.scale
+                parent = nn.nearest(target)
             else:
                 target = self._sample(low, high)
                 parent = nn.nearest(target)
@@ -438,27 +451,78 @@ class TRRTStar:
                 break
         return added
 
-    def _goal_parent(self, tree: Tree, nn: NearestNeighbors, goal: Array) -> int:
+    def _goal_parent(self, tree: Tree, nn: NearestNeighbors, goal: Array, extra: np.ndarray) -> int:
         """The node a goal-biased extension starts from.
 
-        Candidates are the nodes nearest the goal, a few random ones and the root; among
-        those whose first unit step towards the goal is a stable push, the one with the
-        least cost-to-come plus straight-line cost-to-go wins. Always taking the nearest
-        node would retry the same unstable push, and never go straight from a cheap node.
+        Candidates are nodes near the goal (nearest and cheapest), a few random ones, the
+        root and
+        ``extra`` (the nodes of the best path so far, whose switch-overs a straight push
+        to the goal may save). The straight push from each towards the goal is checked
+        ahead in one batch, per pusher: among those that reach the goal with one pusher
+        the cheapest (cost-to-come, a switch-over if the pusher changes, cost-to-go)
+        wins; otherwise a random one of those that can make progress. Always taking the
+        nearest node would retry the same unstable push forever.
         """
-        k = self.s.goal_candidates
+        s = self.s
+        k = s.goal_candidates
+        # Near the goal, the cheapest (fewest switch-overs) of a wider neighbourhood as
+        # well as the nearest: the tree gets dense there, and the node that saves a
+        # switch-over is rarely the very nearest.
+        around = nn.k_nearest(goal, 4 * k)
+        d_around = self.distance(tree.q[around], goal)
+        value = tree.cost[around].min(axis=1) + s.keep_cost * d_around / s.step
+        cheap = around[np.argsort(value, kind="stable")[:k]]
         cand = np.unique(
-            np.concatenate([nn.k_nearest(goal, k), self.rng.integers(0, tree.size, size=k), [0]])
+            np.concatenate(
+                [around[: k // 2], cheap, self.rng.integers(0, tree.size, size=k), [0], extra]
+            ).astype(np.int64)
         )
         q = tree.q[cand]
         d = self.distance(q, goal)
-        dq = (goal - q) * np.minimum(1.0, self.s.step / np.maximum(d, 1e-12))[:, None]
-        labels = self.motion_valid(q, dq) & self.state_valid(q + dq)[:, None]
-        if not labels.any():
-            return int(cand[np.argmin(d)])
-        leave, _, _ = self.arrival(tree.cost[cand], tree.switches[cand])
-        score = np.where(labels, leave, np.inf).min(axis=1) + self.s.keep_cost * d / self.s.step
-        return int(cand[np.argmin(score)])
+        n_steps = np.ceil(d / s.step - 1e-9).astype(int)
+        # Look a few steps ahead for all, then further for those still going.
+        prefix = self._straight_prefix(q, goal, d, np.zeros(len(cand), int), _GOAL_LOOKAHEAD)
+        going = np.flatnonzero(
+            (prefix.max(axis=1) == _GOAL_LOOKAHEAD) & (n_steps > _GOAL_LOOKAHEAD)
+        )
+        if len(going):
+            start = np.full(len(going), _GOAL_LOOKAHEAD)
+            more = self._straight_prefix(q[going], goal, d[going], start, s.max_extend_steps)
+            prefix[going] = np.where(prefix[going] == _GOAL_LOOKAHEAD, more, prefix[going])
+        complete = (prefix >= n_steps[:, None]) & (n_steps[:, None] > 0)  # (C, P)
+        if complete.any():
+            leave, _, _ = self.arrival(tree.cost[cand], tree.switches[cand])
+            score = np.where(complete, leave, np.inf).min(axis=1) + s.keep_cost * d / s.step
+            return int(cand[np.argmin(score)])
+        moving = np.flatnonzero(prefix.max(axis=1) > 0)
+        if len(moving):
+            return int(cand[self.rng.choice(moving)])
+        return int(cand[np.argmin(d)])
+
+    def _straight_prefix(
+        self, q: Array, goal: Array, d: Array, first: np.ndarray, upto: int
+    ) -> np.ndarray:
+        """(C, P): per pusher, how many unit steps in a row of the straight push from each
+        q (C, 3) towards the goal are feasible, counting from step ``first`` (C,) (all
+        earlier ones taken as feasible) and checking up to step ``upto``."""
+        s = self.s
+        total = np.ceil(d / s.step - 1e-9).astype(int)
+        count = np.maximum(np.minimum(total, upto) - first, 0)
+        prefix = np.repeat(first[:, None], self.labels, axis=1)
+        if not count.any():
+            return prefix
+        owner = np.repeat(np.arange(len(q)), count)
+        k = np.concatenate([np.arange(f, f + c) for f, c in zip(first, count, strict=True)])
+        dist = np.maximum(d[owner], 1e-12)
+        a = q[owner] + np.minimum(k * s.step / dist, 1.0)[:, None] * (goal - q[owner])
+        b = q[owner] + np.minimum((k + 1) * s.step / dist, 1.0)[:, None] * (goal - q[owner])
+        ok = self.motion_valid(a, b - a) & self.state_valid(b)[:, None]
+        starts = np.concatenate([[0], np.cumsum(count)[:-1]])
+        for c in np.flatnonzero(count):
+            seg = ok[starts[c] : starts[c] + count[c]]  # (count, P)
+            # Steps before the first failure, per label (all of them if none fails).
+            prefix[c] = first[c] + np.where(seg.all(axis=0), count[c], np.argmin(seg, axis=0))
+        return prefix
 
     def _transition_test(self, dc: float) -> bool:
         """T-RRT's transition test on the change ``dc`` of the (normalised) distance to the
@@ -498,7 +562,10 @@ class TRRTStar:
         with which the step from ``parent`` is feasible. Returns the new node."""
         s = self.s
         near = nn.near(q_new, s.near_radius, s.near_count)
-        near = near[near != parent]
+        # A zero-length edge is no push (and a static check is the most expensive one);
+        # duplicates arise where several extensions end exactly on the goal.
+        gap = self.distance(tree.q[near], q_new) if len(near) else np.zeros(0)
+        near = near[(near != parent) & (gap > 1e-6 * s.step)]
         cand = np.concatenate([[parent], near]).astype(np.int64)
         ok = np.zeros((len(cand), self.labels), dtype=bool)
         ok[0] = labels
