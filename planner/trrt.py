@@ -59,6 +59,8 @@ class TRRTSettings:
     goal_region_bias: float = 0.1
     """Probability of sampling around the goal (normal, ``goal_region_sigma`` in metric)."""
     goal_region_sigma: float = 5e-3
+    shortcut_rate: float = 0.2
+    """Once a plan exists, the fraction of iterations spent shortcutting it."""
     """Nodes near the goal (and as many random ones) tried for a goal-biased extension."""
     temperature: float = 0.05
     temperature_rate: float = 2.0
@@ -313,6 +315,7 @@ class TRRTStar:
         low, high = np.asarray(s.bounds_low), np.asarray(s.bounds_high)
         goal_scale = max(float(self.distance(start, goal)), s.step)
         goal_nodes: list[int] = []
+        self._goal_nodes = goal_nodes
         best: tuple[int, int] | None = None
         history: list[tuple[float, int, float, int, int]] = []
         reported = 1
@@ -375,6 +378,11 @@ class TRRTStar:
             if on_progress is not None and now - last_report >= s.progress_every:
                 report()
             it += 1
+            if best is not None and self.rng.random() < s.shortcut_rate:
+                # Anytime phase: try to replace a stretch of the best path that switches
+                # pushers by one straight push.
+                self._shortcut(tree, nn, *tree.path(*best))
+                continue
             u = self.rng.random()
             if u < s.goal_bias:
                 path = tree.path(*best)[0] if best is not None else []
@@ -524,6 +532,67 @@ class TRRTStar:
             prefix[c] = first[c] + np.where(seg.all(axis=0), count[c], np.argmin(seg, axis=0))
         return prefix
 
+    def _shortcut(
+        self, tree: Tree, nn: NearestNeighbors, path: list[int], labels: list[int]
+    ) -> None:
+        """Path shortcutting with pushers (cf. OMPL's PathSimplifier): pick two nodes i < j
+        of the path with a switch-over between them; if one pusher can push straight from
+        node i to node j's pose at lower cost, add that push as new nodes and hang the
+        rest of the path (from node j+1 on) below its end."""
+        s = self.s
+        switch_at = [m for m in range(2, len(path)) if labels[m] != labels[m - 1]]
+        if not switch_at or len(path) < 3:
+            return
+        m = switch_at[self.rng.integers(len(switch_at))]
+        i = int(self.rng.integers(0, m))
+        j = int(self.rng.integers(m, len(path)))
+        qi, qj = tree.q[path[i]], tree.q[path[j]]
+        d = float(self.distance(qi, qj))
+        n = math.ceil(d / s.step - 1e-9)
+        if n < 1 or n > s.max_extend_steps:
+            return
+        chain = qi + (np.arange(n + 1) / n)[:, None] * (qj - qi)
+        ok = self.motion_valid(chain[:-1], np.diff(chain, axis=0)).all(axis=0)
+        if not ok.any() or not self.state_valid(chain[1:]).all():
+            return
+        leave, from_label, sw = self.arrival(tree.cost[path[i]], tree.switches[path[i]])
+        step_cost = s.keep_cost * d / s.step / n
+        end_cost = np.where(ok, leave + n * step_cost, np.inf)  # arriving at qj with l
+        nxt = labels[j + 1] if j + 1 < len(path) else None
+        if nxt is None:
+            # j is the goal node: compare (switches, cost) of arriving there.
+            current = (int(tree.switches[path[j], labels[j]]), float(tree.cost[path[j], labels[j]]))
+            lab = int(np.argmin(np.where(ok, sw * 1e6 + end_cost, np.inf)))
+            if (int(sw[lab]), float(end_cost[lab])) >= current:
+                return
+        else:
+            # Leaving qj with the next push's pusher: switch-over if it differs.
+            via = end_cost + s.switch_cost * (np.arange(self.labels) != nxt)
+            lab = int(np.argmin(via))
+            old = tree.cost[path[j + 1], nxt]
+            edge = old - tree.cost[path[j], labels[j]] - s.switch_cost * (labels[j] != nxt)
+            if not np.isfinite(via[lab]) or via[lab] + edge >= old - 1e-12:
+                return
+        self.stats["shortcuts"] += 1
+        prev, prev_label = path[i], int(from_label[lab])
+        cost, switches = float(leave[lab]), int(sw[lab])
+        for k in range(1, n + 1):
+            node = tree.add(chain[k])
+            nn.add(chain[k])
+            cost += step_cost
+            tree.link(node, lab, prev, prev_label, cost, switches)
+            prev, prev_label = node, lab
+        if nxt is None:
+            self._goal_nodes.append(prev)
+            return
+        child = path[j + 1]
+        new_cost = cost + edge + s.switch_cost * (lab != nxt)
+        new_sw = switches + int(lab != nxt)
+        tree.shift_subtree(
+            child, nxt, new_cost - tree.cost[child, nxt], new_sw - int(tree.switches[child, nxt])
+        )
+        tree.link(child, nxt, prev, lab, new_cost, new_sw)
+
     def _transition_test(self, dc: float) -> bool:
         """T-RRT's transition test on the change ``dc`` of the (normalised) distance to the
         goal: downhill always passes, uphill with probability exp(-dc / T). Passing uphill
@@ -567,14 +636,19 @@ class TRRTStar:
         gap = self.distance(tree.q[near], q_new) if len(near) else np.zeros(0)
         near = near[(near != parent) & (gap > 1e-6 * s.step)]
         cand = np.concatenate([[parent], near]).astype(np.int64)
-        ok = np.zeros((len(cand), self.labels), dtype=bool)
-        ok[0] = labels
-        if len(near):
-            ok[1:] = self._edge_labels(tree.q[near], np.repeat(q_new[None], len(near), axis=0))
-        # optimEdge: per label, the cheapest feasible parent (and the label it leaves with).
         leave, from_label, sw = self.arrival(tree.cost[cand], tree.switches[cand])
         length = self.distance(tree.q[cand], q_new)
-        total = np.where(ok, leave + (s.keep_cost * length / s.step)[:, None], np.inf)
+        bound = leave + (s.keep_cost * length / s.step)[:, None]  # (C, P) if feasible
+        ok = np.zeros((len(cand), self.labels), dtype=bool)
+        ok[0] = labels
+        # optimEdge: per label, the cheapest feasible parent. Only near nodes that could
+        # beat the chain's parent for some label are checked (the check is the cost).
+        via_parent = np.where(labels, bound[0], np.inf)
+        worth = np.flatnonzero((bound[1:] < via_parent - 1e-12).any(axis=1))
+        if len(worth):
+            ends = np.repeat(q_new[None], len(worth), axis=0)
+            ok[1 + worth] = self._edge_labels(tree.q[near[worth]], ends)
+        total = np.where(ok, bound, np.inf)
         pick = np.argmin(total, axis=0)  # (P,)
         i = tree.add(q_new)
         nn.add(q_new)
@@ -596,10 +670,15 @@ class TRRTStar:
         """Re-parent near nodes (per label) through the new node i when that is cheaper
         and feasible; their subtrees' costs shift by the same amount."""
         s = self.s
-        ok = self._edge_labels(np.repeat(tree.q[i][None], len(near), axis=0), tree.q[near])
         leave, from_label, sw = self.arrival(tree.cost[i], tree.switches[i])
         length = self.distance(tree.q[i], tree.q[near])
         new = leave[None, :] + (s.keep_cost * length / s.step)[:, None]  # (C, P)
+        # Only edges that would lower some label's cost are checked.
+        worth = np.flatnonzero((new < tree.cost[near] - 1e-12).any(axis=1))
+        ok = np.zeros((len(near), self.labels), dtype=bool)
+        if len(worth):
+            starts = np.repeat(tree.q[i][None], len(worth), axis=0)
+            ok[worth] = self._edge_labels(starts, tree.q[near[worth]])
         better = ok & (new < tree.cost[near] - 1e-12)
         for c, lab in zip(*np.nonzero(better), strict=True):
             n, lab = int(near[c]), int(lab)
