@@ -13,7 +13,7 @@ from planner.geometry import Array
 from planner.plan import HistoryPoint, Plan, Push, pose_error
 from planner.scenario import Scenario
 from planner.stable_push import StablePushModel
-from planner.trrt import Progress, TRRTResult, TRRTSettings, TRRTStar
+from planner.trrt import Progress, Tree, TRRTResult, TRRTSettings, TRRTStar
 
 
 def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
@@ -98,7 +98,22 @@ def plan_regrasp(
         labels=len(model.pushers),
         settings=settings,
     )
-    result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
+    if not planner.state_valid(scenario.goal[None])[0]:
+        # No search can end where the finger patch is off the object (or out of bounds).
+        result = TRRTResult(
+            False,
+            "goal pose does not keep the grasp (finger patch off the object)",
+            [],
+            [],
+            Tree(len(model.pushers)),
+            0,
+            0.0,
+            [],
+            {},
+        )
+        result.tree.add(scenario.start)
+    else:
+        result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
     return to_plan(scenario, model, result, settings, time.perf_counter() - t0)
 
 

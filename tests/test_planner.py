@@ -1,0 +1,285 @@
+"""T-RRT* planning: the Table II regrasps, the strategies the paper describes, determinism,
+budgets, unreachable goals, plan files, and the generic planner core."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from planner.bench import TABLE_II
+from planner.plan import Plan, recheck
+from planner.planning import default_bounds, grasp_validator, plan_regrasp
+from planner.scenario import load_scenario
+from planner.stable_push import StablePushModel
+from planner.trrt import TRRTSettings, TRRTStar
+
+REGRASPS = [name for name, _ in TABLE_II]
+SEEDS = range(4)
+
+
+def in_goal_region(plan: Plan) -> bool:
+    q, g = np.asarray(plan.final_pose), np.asarray(plan.goal)
+    return math.hypot(*(q[:2] - g[:2])) <= 1e-3 + 1e-12 and abs(q[2] - g[2]) <= math.radians(1)
+
+
+@pytest.fixture(scope="module")
+def first_plans():
+    """First plan found (any number of switch-overs) for every regrasp and seed."""
+    out = {}
+    for name in REGRASPS:
+        s = load_scenario(name)
+        model = StablePushModel(s, margin=s.spec.planner.margin)
+        for seed in SEEDS:
+            out[name, seed] = plan_regrasp(s, model=model, seed=seed, max_switch_overs=99)
+    return out
+
+
+@pytest.mark.parametrize("name", REGRASPS)
+def test_every_trial_reaches_the_goal_with_stable_grasp_keeping_steps(first_plans, name):
+    for seed in SEEDS:
+        plan = first_plans[name, seed]
+        assert plan.found, (name, seed, plan.reason)
+        assert in_goal_region(plan), (name, seed, plan.final_error)
+        steps = recheck(plan)
+        assert steps and all(st.stable for st in steps), (name, seed)
+        assert all(st.grasp_kept for st in steps), (name, seed)
+        # Consecutive pushes meet: a switch-over changes the pusher, not the pose.
+        for a, b in zip(plan.pushes, plan.pushes[1:], strict=False):
+            assert a.poses[-1] == b.poses[0]
+            assert a.pusher != b.pusher
+
+
+def test_recheck_rejects_a_plan_with_a_tampered_step(first_plans):
+    plan = first_plans["square-prism-offset-high-friction", 0]
+    data = plan.model_dump(mode="json")
+    # Make one step a pure upward jump: no side pusher can do that.
+    poses = data["pushes"][0]["poses"]
+    x, z, t = poses[5]
+    poses[5] = [x, z + 0.002, t]
+    tampered = Plan.model_validate(data)
+    assert not all(st.stable for st in recheck(tampered))
+
+
+def test_low_friction_offset_slides_the_fingers_with_the_bottom_pusher():
+    s = load_scenario("square-prism-offset-low-friction")
+    model = StablePushModel(s, margin=s.spec.planner.margin)
+    # The straight horizontal push is not stable with any pusher (0.2 friction is too low
+    # to carry the weight: it needs m g / (2 mu_f F) = 1.98 / 9 = 0.22).
+    straight = np.array([1e-3, 0.0, 0.0])
+    assert not model.feasible_pushers(s.start, straight).any()
+    for seed in SEEDS:
+        plan = plan_regrasp(s, model=model, seed=seed)
+        assert plan.found and plan.switch_overs >= 1
+        names = [p.pusher for p in plan.pushes]
+        assert "bottom" in names and ("left" in names)
+        bottom = [p for p in plan.pushes if p.pusher == "bottom"]
+        # The bottom pusher lifts the object: the fingers slide down on it.
+        assert any(p.poses[-1][1] > p.poses[0][1] for p in bottom)
+
+
+def test_high_friction_offset_is_one_side_push():
+    s = load_scenario("square-prism-offset-high-friction")
+    for seed in SEEDS:
+        plan = plan_regrasp(s, seed=seed)
+        assert plan.found and plan.switch_overs == 0
+        assert [p.pusher for p in plan.pushes] == ["left"]
+
+
+def test_pivot_converges_to_a_single_pusher_with_the_centre_point_sticking():
+    s = load_scenario("square-prism-pivot")
+    for seed in SEEDS:
+        plan = plan_regrasp(s, seed=seed)
+        assert plan.found and plan.switch_overs == 0, plan.summary()
+        assert plan.pushes[0].pusher == "right"
+        # The pivot is about the finger centre: the centre point sticks along the way.
+        assert np.mean([n >= 1 for n in plan.pushes[0].sticking_points]) > 0.8
+
+
+def test_large_manipulation_converges_to_at_most_one_switch_over():
+    s = load_scenario("rectangular-prism-large")
+    for seed in SEEDS:
+        plan = plan_regrasp(s, seed=seed)
+        assert plan.found and plan.switch_overs <= 1, plan.summary()
+
+
+def test_t_shape_needs_a_detour():
+    s = load_scenario("t-shape")
+    low, high = default_bounds(s)
+    valid = grasp_validator(s, low, high)
+    # Straight to the goal the finger patch crosses the inner corner: grasp lost.
+    line = s.start + np.linspace(0, 1, 200)[:, None] * (s.goal - s.start)
+    assert not valid(line).all()
+    plan = plan_regrasp(s, seed=0, max_switch_overs=99)
+    assert plan.found and len(plan.pushes) >= 2
+    assert valid(plan.poses()).all()
+
+
+def test_same_seed_same_plan_and_other_seed_other_tree():
+    s = load_scenario("t-shape")
+    a = plan_regrasp(s, seed=3, max_switch_overs=99)
+    b = plan_regrasp(s, seed=3, max_switch_overs=99)
+    c = plan_regrasp(s, seed=4, max_switch_overs=99)
+    assert a.found and b.found
+    assert a.pushes == b.pushes and a.iterations == b.iterations and a.tree_size == b.tree_size
+    assert (c.iterations, c.tree_size, c.pushes) != (a.iterations, a.tree_size, a.pushes)
+
+
+def test_iteration_and_node_budgets_are_respected():
+    s = load_scenario("t-shape")
+    plan = plan_regrasp(s, seed=1, max_switch_overs=0, max_iterations=25)
+    assert plan.iterations <= 25 and plan.reason in {"iteration limit", "goal reached"}
+    plan = plan_regrasp(s, seed=1, max_switch_overs=0, max_nodes=40)
+    # An extension in progress may finish its current step: at most one node over.
+    assert plan.tree_size <= 41 and plan.reason == "node limit"
+
+
+def test_time_budget_ends_the_search():
+    s = load_scenario("t-shape")
+    plan = plan_regrasp(s, seed=2, max_switch_overs=0, time_limit=0.2)
+    assert plan.reason == "time limit"
+    assert plan.planning_time_s >= 0.2
+
+
+def test_cancel_stops_the_search_and_progress_is_reported():
+    s = load_scenario("t-shape")
+    reports = []
+
+    def stop() -> bool:
+        return len(reports) >= 2
+
+    plan = plan_regrasp(
+        s, on_progress=reports.append, should_stop=stop, max_switch_overs=0, progress_every=0.0
+    )
+    assert plan.reason == "cancelled"
+    assert reports[-1].done and reports[-1].nodes == plan.tree_size
+    edges = sum(len(r.new_edges) for r in reports)
+    assert edges == plan.tree_size - 1  # every node but the root reported once
+    assert all(r.new_edges.shape[1:] == (2, 3) for r in reports if len(r.new_edges))
+
+
+def test_goal_off_the_object_is_a_clear_no_plan():
+    s = load_scenario("square-prism-offset-high-friction").with_changes(goal=[0.2, 0.0, 0.0])
+    plan = plan_regrasp(s)
+    assert not plan.found and "grasp" in plan.reason
+    assert "no plan found" in plan.summary()
+
+
+def test_unreachable_goal_ends_at_the_budget_with_no_plan():
+    # Only a bottom pusher: it can lift the object but never carry it sideways 20 mm.
+    s = load_scenario("square-prism-offset-high-friction")
+    spec = s.spec.model_dump(mode="json")
+    spec["pushers"] = [p for p in spec["pushers"] if p["name"] == "bottom"]
+    s = s.with_changes(pushers=spec["pushers"])
+    plan = plan_regrasp(s, max_iterations=300)
+    assert not plan.found and plan.reason == "iteration limit"
+    assert plan.pushes == []
+
+
+def test_plan_file_round_trip_and_recheck(tmp_path, first_plans):
+    plan = first_plans["rectangular-prism-large", 1]
+    path = tmp_path / "plan.json"
+    plan.save(path)
+    loaded = Plan.load(path)
+    assert loaded == plan
+    assert all(st.stable and st.grasp_kept for st in recheck(loaded))
+    doc = json.loads(path.read_text())
+    assert {"scenario", "pushes", "switch_overs", "planning_time_s", "history"} <= doc.keys()
+    push = doc["pushes"][0]
+    assert len(push["pusher_path"]) == len(push["poses"])
+    assert len(push["sticking_points"]) == len(push["poses"]) - 1
+
+
+def test_margin_setting_is_stricter():
+    s = load_scenario("square-prism-offset-low-friction")
+    q, dq = s.start, np.array([1e-3, -3e-5, 0.0])  # a push just below horizontal
+    loose = StablePushModel(s, margin=0.0).feasible_pushers(q, dq)[0]
+    strict = StablePushModel(s, margin=0.15).feasible_pushers(q, dq)[0]
+    assert loose.any() and not strict.any()
+
+
+def test_generic_core_with_a_test_double():
+    """The planner knows nothing of mechanics: label 0 may only step within 15 degrees of
+    +x, label 1 within 15 degrees of +z. The diagonal to the goal is neither: the path
+    needs exactly one switch-over."""
+
+    def motion_valid(q, dq):
+        dq = np.atleast_2d(dq)
+        cone = math.tan(math.radians(15))
+        along_x = (dq[:, 0] > 0) & (np.abs(dq[:, 1]) <= cone * dq[:, 0])
+        along_z = (dq[:, 1] > 0) & (np.abs(dq[:, 0]) <= cone * dq[:, 1])
+        return np.stack([along_x, along_z], axis=1)
+
+    def state_valid(q):
+        return np.all((q >= -0.001) & (q <= 0.011), axis=1)
+
+    settings = TRRTSettings(
+        step=1e-3,
+        rho=0.01,
+        max_switch_overs=1,
+        bounds_low=(0.0, 0.0, 0.0),
+        bounds_high=(0.01, 0.01, 0.0),
+        time_limit=10.0,
+        max_iterations=5000,
+        goal_region_bias=0.0,
+    )
+    result = TRRTStar(motion_valid, state_valid, 2, settings).plan(
+        np.zeros(3), np.array([0.01, 0.01, 0.0])
+    )
+    assert result.found
+    labels = result.labels[1:]
+    switches = sum(a != b for a, b in itertools.pairwise(labels))
+    assert switches == 1 and set(labels) == {0, 1}
+
+
+def test_cli_plan_writes_a_plan_and_reports(tmp_path):
+    out = tmp_path / "p.json"
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "planner.cli",
+            "plan",
+            "square-prism-offset-high-friction",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "switch-overs" in run.stdout and "final error" in run.stdout
+    assert Plan.load(out).found
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--goal", "nan", "0", "0"], "--goal"),
+        (["--time-limit", "-1"], "time_limit"),
+    ],
+)
+def test_cli_plan_refuses_bad_input(args, needle):
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "planner.cli",
+            "plan",
+            "square-prism-offset-high-friction",
+            "--quiet",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 2
+    assert needle in run.stderr and "Traceback" not in run.stderr
