@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -150,12 +151,12 @@ def to_plan(
     label = labels[1] if len(labels) > 1 else -1
     for node, lab in zip(path[1:], labels[1:], strict=True):
         if len(run) > 1 and lab != label:
-            pushes.append(_push(model, tree.q[run], label))
+            pushes.append(_push(model, tree.q[run], label, settings.step))
             run = [run[-1]]
         label = lab
         run.append(node)
     if len(run) > 1:
-        pushes.append(_push(model, tree.q[run], label))
+        pushes.append(_push(model, tree.q[run], label, settings.step))
     final = tree.q[path[-1]]
     return Plan(
         found=True,
@@ -168,8 +169,21 @@ def to_plan(
     )
 
 
-def _push(model: StablePushModel, poses: Array, label: int) -> Push:
+def unit_steps(poses: Array, step: float, rho: float) -> Array:
+    """The poses (N, 3) with every edge longer than ``step`` (in the metric) cut into equal
+    unit steps: plan files then have the planner's step everywhere, so a replay at one
+    step per ``time_step`` moves at the speed the mechanics assumed."""
+    out = [poses[0]]
+    scale = np.array([1.0, 1.0, rho])
+    for a, b in itertools.pairwise(poses):
+        n = max(1, math.ceil(float(np.linalg.norm((b - a) * scale)) / step - 1e-9))
+        out.extend(a + (k / n) * (b - a) for k in range(1, n + 1))
+    return np.asarray(out)
+
+
+def _push(model: StablePushModel, poses: Array, label: int, step: float) -> Push:
     pusher = model.pushers[label]
+    poses = unit_steps(poses, step, model.rho)
     mw = model.motion_wrench(poses[:-1], np.diff(poses, axis=0))
     return Push(
         pusher=pusher.name,

@@ -5,11 +5,12 @@ and physical numbers only, so that the replay is an independent check.
 
 - The object moves in the grasp plane on slide joints along X and Z and a hinge about +Y,
   so its three joint positions are exactly ``q = (x, z, theta)`` (DESIGN.md §1).
-- Each finger pad is an array of small spheres on a uniform-area (sunflower) spiral over
-  the patch, so the normal pressure is uniform and the torsional friction of the patch
-  comes out right. By default (``independent_pads``) every sphere rides on its own Y slide
-  joint, squeezed by its own constant-force motor with its share ``grip/n`` of the grip
-  force and damped: MuJoCo's convex contact model pushes sliding contacts apart a little,
+- Each finger pad is an array of small spheres at the scenario's finger points (a centre
+  point and rings of equal-area points; ``finger_spheres=n`` gives a uniform-area
+  sunflower spiral of n instead), so the normal pressure is uniform and the torsional
+  friction of the patch comes out right. By default (``independent_pads``) every sphere
+  rides on its own Y slide joint, squeezed by its own constant-force motor with its share
+  ``grip/n`` of the grip force and damped: MuJoCo's convex contact model pushes sliding contacts apart a little,
   so a force-driven pad bounces; one rigid 19-sphere pad bounces as a whole and leaves the
   object held by the pusher alone for a step every few milliseconds (the pusher then slips
   under the weight), while independent spheres with slightly detuned masses bounce out of
@@ -32,7 +33,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from planner.contacts import pusher_contacts
+from planner.contacts import disc_points, pusher_contacts
 from planner.geometry import Array
 from planner.scenario import Scenario
 
@@ -189,7 +190,7 @@ def model_xml(
     scenario: Scenario,
     *,
     with_pushers: bool = True,
-    finger_spheres: int = FINGER_SPHERES,
+    finger_spheres: int | None = None,
     finger_mass: float = FINGER_MASS,
     finger_damping: float = FINGER_DAMPING,
     independent_pads: bool = True,
@@ -235,7 +236,14 @@ def model_xml(
     body.append("</body>")
 
     pairs = []
-    pad_pts = sunflower(np.asarray(fing.center), fing.radius, finger_spheres)
+    if finger_spheres is None:
+        # The scenario's own discretisation of the patch (a centre point and its rings):
+        # the contact *layout* is part of the scenario, like a pusher's points, and how
+        # much of the grip the centre point carries decides whether a pivot can stick.
+        pad_pts = disc_points(np.asarray(fing.center, dtype=float), fing.radius, fing.rings)
+        finger_spheres = len(pad_pts)
+    else:
+        pad_pts = sunflower(np.asarray(fing.center), fing.radius, finger_spheres)
     r = FINGER_SPHERE_RADIUS
     actuators = []
     for side, sign in (("left", -1.0), ("right", 1.0)):
