@@ -9,14 +9,15 @@ and physical numbers only, so that the replay is an independent check.
   point and rings of equal-area points; ``finger_spheres=n`` gives a uniform-area
   sunflower spiral of n instead), so the normal pressure is uniform and the torsional
   friction of the patch comes out right. By default (``independent_pads``) every sphere
-  rides on its own Y slide joint, squeezed by its own constant-force motor with its share
-  ``grip/n`` of the grip force and damped: MuJoCo's convex contact model pushes sliding contacts apart a little,
-  so a force-driven pad bounces; one rigid 19-sphere pad bounces as a whole and leaves the
-  object held by the pusher alone for a step every few milliseconds (the pusher then slips
-  under the weight), while independent spheres with slightly detuned masses bounce out of
-  step and the net finger force stays steady. Either way the time-averaged normal force
-  of every sphere is exactly its motor force, so the time-averaged friction is right.
-  ``independent_pads=False`` gives the rigid pad (one Y joint per finger).
+  rides on its own Y slide joint, squeezed by its own constant-force motor with its
+  share ``grip/n`` of the grip force and damped: MuJoCo's convex contact model pushes
+  sliding contacts apart a little, so a force-driven pad bounces; one rigid pad bounces
+  as a whole and leaves the object held by the pusher alone for a step every few
+  milliseconds (the pusher then slips under the weight), while independent spheres with
+  slightly detuned masses bounce out of step and the net finger force stays steady.
+  Either way the time-averaged normal force of every sphere is exactly its motor force,
+  so the time-averaged friction is right. ``independent_pads=False`` gives the rigid pad
+  (one Y joint per finger).
 - Each pusher is a heavy, gravity-compensated body on its own (x, z, theta) joints whose
   qpos/qvel the replay overwrites before every step (a mocap body would hide its velocity
   from the contact solver). Its contacts are small spheres along the pusher, touching the
