@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The scenario `make run` shows first in the live scene (paper Table II, row 1).
+SCENARIO ?= square-prism-offset-low-friction
 
 .PHONY: run test lint bench clean
 
@@ -15,7 +17,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/prepush serve
+	$(BIN)/prepush serve --scenario $(SCENARIO)
 
 test: $(STAMP)
 	$(BIN)/ruff check .

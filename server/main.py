@@ -43,13 +43,13 @@ def _env_number(name: str, default, kind=float):
 
 
 class _Server(uvicorn.Server):
-    """uvicorn, printing the bound address and closing event streams on shutdown."""
+    """uvicorn, printing the bound addresses (API, docs, and the scene when the app runs
+    one: ``app.state.scene``) and closing event streams on shutdown."""
 
-    def __init__(self, config: uvicorn.Config, app, db: Path, scene: bool):
+    def __init__(self, config: uvicorn.Config, app, db: Path):
         super().__init__(config)
         self._app = app
         self._db = db
-        self._scene = scene
 
     async def startup(self, sockets=None) -> None:
         await super().startup(sockets)
@@ -61,8 +61,8 @@ class _Server(uvicorn.Server):
                 shown = f"[{host}]" if ":" in host else host
                 print(f"prepush: API on http://{shown}:{port}/api", flush=True)
                 print(f"prepush: docs on http://{shown}:{port}/docs", flush=True)
-                if self._scene:
-                    print(f"prepush: live scene on http://{shown}:{port}/scene/", flush=True)
+                if getattr(self._app.state, "scene", None) is not None:
+                    print(f"prepush: scene on http://{shown}:{port}/scene/", flush=True)
         print(f"prepush: job store {self._db}", flush=True)
 
     def handle_exit(self, sig, frame) -> None:
@@ -106,6 +106,6 @@ def serve(args) -> int:
         log_level=os.environ.get("PREPUSH_LOG_LEVEL", "info"),
         access_log=os.environ.get("PREPUSH_ACCESS_LOG", "1") != "0",
     )
-    server = _Server(config, app, db, scene=not getattr(args, "no_scene", False))
+    server = _Server(config, app, db)
     server.run()
     return 0 if server.started else 1

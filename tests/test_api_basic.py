@@ -31,6 +31,15 @@ def test_health_and_docs(api):
     assert api.get("/").status_code == 200
 
 
+def test_serve_prints_its_addresses(api_server):
+    """The addresses printed once uvicorn has bound; no scene line without a scene."""
+    log = api_server.log()
+    assert f"prepush: API on {api_server.url}/api\n" in log
+    assert f"prepush: docs on {api_server.url}/docs\n" in log
+    assert f"prepush: job store {api_server.db}\n" in log
+    assert "prepush: scene on" not in log
+
+
 def test_scenarios(api):
     listed = api.get("/api/scenarios").json()["scenarios"]
     assert [s["name"] for s in listed] == builtin_names()

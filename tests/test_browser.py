@@ -145,3 +145,16 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     page.wait_for_timeout(1500)  # let the playback reach the goal
     page.screenshot(path=str(ARTIFACTS / "scene-browser.png"))
     page.close()
+
+
+def test_the_printed_scene_address_opens_the_scene(browser, scene_server):
+    """``prepush serve`` prints where the scene is once uvicorn has bound; that address,
+    as printed, brings the 3D scene up."""
+    printed = re.findall(r"^prepush: scene on (\S+)$", scene_server.log(), re.M)
+    assert printed == [f"{scene_server.url}/scene/"], scene_server.log()[-2000:]
+    page = browser.new_page(viewport={"width": 800, "height": 600})
+    assert page.goto(printed[0]).status == 200
+    page.wait_for_selector("canvas", timeout=30_000)
+    page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=30_000)
+    assert _state(scene_server)["scenario"]["name"] == SCENARIO
+    page.close()
