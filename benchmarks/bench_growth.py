@@ -4,9 +4,10 @@ of pushers.
     .venv/bin/python benchmarks/bench_growth.py [--trials 10] [--json FILE]
 
 Distance: the square prism with 0.6-friction side and bottom pushers, goals (d, 0, 0) and
-(d, 0, 5 deg), first plan (beyond 45 mm, or with more turn at the longer distances,
-the finger patch leaves the 100 x 25 mm face). Pushers: the low-friction offset regrasp with 2 to 10 pushers
-(the left, bottom and right pushers, then extra bottom and top segments that rarely help).
+(d, 0, 5 deg), time to the first plan (beyond 45 mm, or with more turn at the longer
+distances, the finger patch leaves the 100 x 25 mm face). Pushers: the low-friction offset
+regrasp with 2 to 10 pushers (the left, bottom and right pushers, then extra bottom and
+top segments that rarely help).
 Memory: the peak traced by tracemalloc over one plan, and the tree's own arrays.
 """
 
