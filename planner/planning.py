@@ -19,7 +19,7 @@ from planner.trrt import Progress, Tree, TRRTResult, TRRTSettings, TRRTStar
 
 def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
     """Where the object origin may go: the finger centre never farther from it than the
-    profile reaches; theta within half a turn beyond the start-goal interval."""
+    profile reaches; theta within ``planner.theta_margin`` beyond the start-goal interval."""
     spec = scenario.spec
     f = np.asarray(spec.fingers.center, dtype=float)
     reach = float(np.linalg.norm(scenario.profile, axis=1).max())
@@ -29,7 +29,8 @@ def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
     else:
         lo_xz, hi_xz = f - reach, f + reach
     t0, t1 = sorted((scenario.start[2], scenario.goal[2]))
-    return (np.array([*lo_xz, t0 - math.pi / 2]), np.array([*hi_xz, t1 + math.pi / 2]))
+    m = spec.planner.theta_margin
+    return (np.array([*lo_xz, t0 - m]), np.array([*hi_xz, t1 + m]))
 
 
 def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Array], Array]:

@@ -115,6 +115,9 @@ class PlannerSettings(_Model):
     )
     temperature_rate: Finite = Field(2.0, gt=1)
     max_fails: int = Field(20, ge=1, description="Transition fails before heating.")
+    theta_margin: Finite = Field(
+        math.pi / 4, ge=0, le=math.pi, description="Sampled theta beyond start and goal, rad."
+    )
     workspace: tuple[Point2, Point2] | None = Field(
         None, description="((xmin, zmin), (xmax, zmax)) bounds of the object origin, m."
     )

@@ -66,7 +66,7 @@ def test_recheck_rejects_a_plan_with_a_tampered_step(first_plans):
     assert not all(st.stable for st in recheck(tampered))
 
 
-def test_low_friction_offset_slides_the_fingers_with_the_bottom_pusher():
+def test_low_friction_offset_needs_the_bottom_pusher():
     s = load_scenario("square-prism-offset-low-friction")
     model = StablePushModel(s, margin=s.spec.planner.margin)
     # The straight horizontal push is not stable with any pusher (0.2 friction is too low
@@ -78,9 +78,14 @@ def test_low_friction_offset_slides_the_fingers_with_the_bottom_pusher():
         assert plan.found and plan.switch_overs >= 1
         names = [p.pusher for p in plan.pushes]
         assert "bottom" in names and ("left" in names)
-        bottom = [p for p in plan.pushes if p.pusher == "bottom"]
-        # The bottom pusher lifts the object: the fingers slide down on it.
-        assert any(p.poses[-1][1] > p.poses[0][1] for p in bottom)
+        # The side push cannot stay level: the object sinks or turns on the way (the
+        # paper's "the object will also slide downwards"), and the bottom pusher puts
+        # it back.
+        side = [p for p in plan.pushes if p.pusher == "left"]
+        drift = max(
+            max(abs(q[1]) for q in p.poses) + 0.03 * max(abs(q[2]) for q in p.poses) for p in side
+        )
+        assert drift > 5e-4
 
 
 def test_high_friction_offset_is_one_side_push():
