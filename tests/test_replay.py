@@ -84,7 +84,10 @@ def test_model_follows_the_recipe(square):
     m = rm.model
     assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     assert m.opt.impratio == pytest.approx(10)
-    assert m.opt.noslip_iterations == 10
+    # noslip converged: its stopping test is scaled by 1/(meaninertia nv), which the heavy
+    # pushers inflate, so the tolerance is tiny and the sweep count does the stopping.
+    assert m.opt.noslip_iterations == 100
+    assert m.opt.noslip_tolerance <= 1e-12
     assert m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     assert m.opt.timestep == pytest.approx(5e-4)
@@ -261,3 +264,101 @@ def test_bench_summary(square):
     s = replay_summary(straight_plan(square, "left", (0.003, 0.0, 0.0), 3))
     assert s["verdict"] == "passed" and s["cell"].startswith("pass ")
     assert s["final_error_mm"] < 0.5 and s["max_slip_mm"] < 0.05
+
+
+LOW = "square-prism-offset-low-friction"
+PIVOT = "square-prism-pivot"
+
+
+def settled_push_contacts(scenario: Scenario, pusher: str, **options):
+    """A model with ``pusher`` pressed 2 um into the object at its start pose after the
+    grip has settled, and the pusher's contact rows: (rm, data, [efc address of each])."""
+    rm = build_model(scenario, **options)
+    m = rm.model
+    i = [p.name for p in rm.pushers].index(pusher)
+    q0 = np.asarray(scenario.start, dtype=float)
+    data = rm.new_data(start=q0)
+    for n in range(400):
+        if n < 200:
+            data.qpos[rm.object_qpos] = q0
+            data.qvel[rm.object_qvel] = 0.0
+        rm.place(data, i, q0 + 2e-6 * np.r_[rm.pushers[i].normal, 0.0], np.zeros(3))
+        mujoco.mj_step(m, data)
+    mujoco.mj_forward(m, data)
+    rows = [
+        int(data.contact[c].efc_address)
+        for c in range(data.ncon)
+        if {int(g) for g in data.contact[c].geom} & rm.pusher_geoms[i]
+    ]
+    return rm, data, rows
+
+
+def friction_mobility(rm, data, rows) -> np.ndarray:
+    """(k, 2) diagonal of J M^-1 J^T along each pusher contact's two friction directions."""
+    m = rm.model
+    jac = np.zeros((data.nefc, m.nv))
+    mujoco.mju_sparse2dense(
+        jac, data.efc_J, data.efc_J_rownnz, data.efc_J_rowadr, data.efc_J_colind
+    )
+    mass = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, data, mass)
+    a = jac @ np.linalg.solve(mass, jac.T)
+    return np.array([[a[r + 1, r + 1], a[r + 2, r + 2]] for r in rows])
+
+
+def test_every_pusher_friction_direction_can_move():
+    # With planar joints only, nothing moves along Y, one of each pusher contact's two
+    # friction directions; MuJoCo's noslip QCQP (det < 1e-10) then zeroes that contact's
+    # friction whenever it reaches the cone, and a low-friction pusher slips. The pushers'
+    # Y joint gives that direction mobility.
+    scenario = load_scenario(LOW)
+    rm, data, rows = settled_push_contacts(scenario, "left")
+    assert len(rows) == 5
+    assert friction_mobility(rm, data, rows).min() > 1e-5
+    rm, data, rows = settled_push_contacts(scenario, "left", pusher_y_joint=False)
+    assert friction_mobility(rm, data, rows)[:, 0].max() == 0.0  # the defect, for the record
+
+
+def diagonal_low_friction_push() -> Plan:
+    """The low-friction plan's first push, shortened: right and ~12 deg down, turning."""
+    scenario = load_scenario(LOW)
+    end = (0.00782, -0.00164, 0.01252)  # 8 of the plan's 1 mm steps
+    return straight_plan(scenario, "left", end, 8)
+
+
+def test_low_friction_diagonal_push_does_not_slip():
+    plan = diagonal_low_friction_push()
+    r = replay_plan(plan)
+    (push,) = r.pushes
+    assert push.min_margin > 0.6  # the pusher needs < 40% of its friction
+    assert r.passed, r.reason
+    assert push.max_slip_m < 2e-5  # 5.8e-5 without the pushers' Y joint
+    # The replay's time-averaged pusher force is the mechanics' witness wrench.
+    scenario = Scenario(plan.scenario)
+    q = np.asarray(plan.pushes[0].poses)
+    witness = np.mean(
+        [
+            StablePushModel(scenario).check(q[j], q[j + 1] - q[j]).pushers[0].wrench
+            for j in range(len(q) - 1)
+        ],
+        axis=0,
+    )
+    np.testing.assert_allclose(push.mean_wrench[:2], witness[:2], atol=0.15)
+    assert push.friction_ratio < 0.1
+
+
+def test_pivot_about_the_sticking_centre_point_holds():
+    # A pure rotation about the finger centre: stable only through the centre point's
+    # sticking friction (paper IV-E). MuJoCo's sticking contacts creep at v = R f / b
+    # unless the noslip pass converges; unconverged (10 sweeps, tolerance 1e-6) this
+    # slipped 0.48 mm in the first 0.4 rad.
+    scenario = load_scenario(PIVOT)
+    plan = straight_plan(scenario, "right", (0.0, 0.0, 0.4), 12)
+    model = StablePushModel(scenario)
+    q = np.asarray(plan.pushes[0].poses)
+    checks = [model.check(q[j], q[j + 1] - q[j]) for j in range(len(q) - 1)]
+    assert all(c.sticking.sum() == 1 and c.pushers[1].stable for c in checks)
+    r = replay_plan(plan)
+    assert r.passed, r.reason
+    assert r.max_pusher_slip_m < 5e-5
+    assert r.final_error["angle_rad"] < math.radians(0.1)

@@ -21,7 +21,15 @@ and physical numbers only, so that the replay is an independent check.
 - Each pusher is a heavy, gravity-compensated body on its own (x, z, theta) joints whose
   qpos/qvel the replay overwrites before every step (a mocap body would hide its velocity
   from the contact solver). Its contacts are small spheres along the pusher, touching the
-  object's edge at the pose where the pusher's joints equal the object's.
+  object's edge at the pose where the pusher's joints equal the object's. It also has a
+  Y slide joint, held at 0 by the replay: without it neither body of a pusher contact can
+  move along Y, one of the contact's two friction directions, and MuJoCo's noslip pass
+  (``mju_QCQP2``, which gives up on a singular 2x2 block: ``det < 1e-10``) then sets that
+  contact's friction to *zero* instead of clamping it to the cone whenever the friction it
+  wants reaches ``mu N``. The pusher lost all its friction for a step several times a
+  second, which a low-friction pusher (0.2) showed as slip creeping at ~0.1 mm/s while its
+  force stayed at a fifth of its friction cone. The Y joint gives that direction the
+  pusher's mobility (1/PUSHER_MASS), which makes the block regular and moves nothing.
 - All contacts are explicit pairs carrying the scenario's friction; geoms collide with
   nothing else.
 """
@@ -44,7 +52,14 @@ SOLIMP = "0.99 0.999 0.0001 0.5 2"
 OPTIONS = {
     "cone": "elliptic",
     "impratio": "10",
-    "noslip_iterations": "10",
+    # The noslip pass is what keeps a sticking contact from creeping (MuJoCo's main solver
+    # lets a sticking contact slip at v = R f / b, 0.16 mm/s for the pivot's centre pad).
+    # Its stopping test scales the improvement by 1 / (meaninertia * nv), which the 1e4 kg
+    # pushers inflate ~1e5 fold: the default 1e-6 stopped it after one or two sweeps. It
+    # needs ~100 sweeps to converge on the coupled pad contacts (the pivot: 1.17 mm of slip
+    # at 10, 0.67 at 30, 0.10 at 60, 0.011 at 100 and 0.012 at 200).
+    "noslip_iterations": "100",
+    "noslip_tolerance": "1e-14",
     "solver": "Newton",
     "tolerance": "1e-8",
     "integrator": "implicitfast",
@@ -124,6 +139,8 @@ class ReplayModel:
     pusher_geoms: list[set[int]] = field(default_factory=list)
     """Geom ids of each pusher's spheres."""
     xml: str = ""
+    pusher_y: list[tuple[int, int]] = field(default_factory=list)
+    """(qpos, qvel) address of each pusher's Y slide joint (held at 0)."""
 
     def new_data(self, start: Array | None = None, grip_force: float | None = None):
         """Fresh MjData with the object at ``start`` (the scenario's start if None),
@@ -139,14 +156,22 @@ class ReplayModel:
         mujoco.mj_forward(self.model, data)
         return data
 
+    def _hold_y(self, data, i: int) -> None:
+        if self.pusher_y:
+            qa, va = self.pusher_y[i]
+            data.qpos[qa] = 0.0
+            data.qvel[va] = 0.0
+
     def park(self, data, i: int) -> None:
         data.qpos[self.pusher_qpos[i]] = PARK
         data.qvel[self.pusher_qvel[i]] = 0.0
+        self._hold_y(data, i)
 
     def place(self, data, i: int, q: Array, dq: Array) -> None:
         """Pusher i at the object pose q (it sticks there) moving with velocity dq."""
         data.qpos[self.pusher_qpos[i]] = q
         data.qvel[self.pusher_qvel[i]] = dq
+        self._hold_y(data, i)
 
     def object_pose(self, data) -> Array:
         return np.array(data.qpos[self.object_qpos])
@@ -195,6 +220,7 @@ def model_xml(
     finger_mass: float = FINGER_MASS,
     finger_damping: float = FINGER_DAMPING,
     independent_pads: bool = True,
+    pusher_y_joint: bool = True,
     timestep: float = TIMESTEP,
 ) -> str:
     """The MJCF text of the scenario's model (see the module docstring)."""
@@ -277,6 +303,8 @@ def model_xml(
     for p in pushers:
         body.append(f'<body name="pusher_{p.name}" gravcomp="1">')
         body.append(_planar_joints(f"pusher_{p.name}"))
+        if pusher_y_joint:  # see the module docstring
+            body.append(f'<joint name="pusher_{p.name}_y" type="slide" axis="0 1 0"/>')
         body.append(
             "<inertial "
             + _attrs(pos="0 0 0", mass=PUSHER_MASS, diaginertia=_vec(*(3 * [PUSHER_INERTIA])))
@@ -325,14 +353,17 @@ def build_model(scenario: Scenario, **options) -> ReplayModel:
 
     obj_q, obj_v = dofs("object")
     pushers = pusher_geometry(scenario) if options.get("with_pushers", True) else []
-    pq, pv, pg = [], [], []
+    pq, pv, pg, py = [], [], [], []
     for p in pushers:
         q, v = dofs(f"pusher_{p.name}")
         pq.append(q)
         pv.append(v)
         b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"pusher_{p.name}")
         pg.append({g for g in range(model.ngeom) if model.geom_bodyid[g] == b})
-    return ReplayModel(model, scenario, pushers, obj_q, obj_v, pq, pv, pg, xml)
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"pusher_{p.name}_y")
+        if j >= 0:
+            py.append((int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])))
+    return ReplayModel(model, scenario, pushers, obj_q, obj_v, pq, pv, pg, xml, py)
 
 
 __all__ = ["ReplayModel", "build_model", "model_xml", "pusher_geometry", "sunflower"]
