@@ -158,6 +158,11 @@ class ScenarioSpec(_Model):
                     f"pushers.{i}.{what}: pusher {pusher.name!r} does not lie on one edge of "
                     "the object's profile"
                 )
+            if b is None and np.min(np.linalg.norm(profile - a, axis=1)) < 1e-6:
+                raise ValueError(
+                    f"pushers.{i}.point: pusher {pusher.name!r} is on a corner of the profile, "
+                    "where its normal is not defined; move it onto an edge"
+                )
         if self.object.com is not None:
             if not geometry.points_in_polygon(np.asarray(self.object.com), profile):
                 raise ValueError("object.com: centre of mass must lie inside the profile")

@@ -22,6 +22,8 @@ from pathlib import Path
 import httpx
 import pytest
 
+from planner.scenario import load_scenario
+
 LOOPBACK = "127.0.0.1"
 
 
@@ -221,8 +223,22 @@ def api(api_server):
 FINAL = {"done", "failed", "cancelled", "interrupted"}
 QUICK = "square-prism-offset-high-friction"
 """A built-in that plans in milliseconds."""
-UNREACHABLE_GOAL = [0.2, 0.0, 0.0]
-"""Beyond where the fingers can hold the square prism: the planner runs its whole budget."""
+UNREACHABLE_GOAL = [0.02, 0.0, 0.0]
+
+
+def _bottom_pusher_only() -> dict:
+    spec = load_scenario(QUICK).spec.model_dump(mode="json")
+    spec["name"] = "square-prism-bottom-pusher-only"
+    spec["pushers"] = [p for p in spec["pushers"] if p["name"] == "bottom"]
+    return spec
+
+
+UNREACHABLE_SCENARIO = _bottom_pusher_only()
+UNREACHABLE = {"scenario": UNREACHABLE_SCENARIO, "goal": UNREACHABLE_GOAL}
+"""A request whose goal keeps the grasp but cannot be reached, so the planner runs its
+whole budget while its tree grows: the bottom pusher alone lifts the object (and pivots
+it) but cannot carry it 20 mm sideways, and nothing can lower it again. (A goal off the
+object would be refused at once, without planning.)"""
 
 
 def wait_for_job(client: httpx.Client, job_id: str, statuses=FINAL, timeout: float = 60.0):

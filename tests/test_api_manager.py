@@ -8,9 +8,9 @@ import subprocess
 import sys
 
 import pytest
-from conftest import QUICK, UNREACHABLE_GOAL
+from conftest import UNREACHABLE_GOAL, UNREACHABLE_SCENARIO
 
-from planner.scenario import load_scenario
+from planner.scenario import parse_scenario
 from server.app import SceneUnavailableError, create_app
 from server.jobs import JobStore
 from server.models import InputError
@@ -32,7 +32,7 @@ def test_manager_submit_subscribe_cancel(tmp_path):
         jobs = JobManager(store, workers=1)
         await jobs.start()
         try:
-            scenario = load_scenario(QUICK)
+            scenario = parse_scenario(UNREACHABLE_SCENARIO)
             job_id = jobs.submit(scenario, {"goal": UNREACHABLE_GOAL, "time_limit": 0.5})
             events = [ev async for ev in jobs.subscribe(job_id)]
             assert events[0]["event"] == "status"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from conftest import FINAL, QUICK, UNREACHABLE_GOAL, read_events, wait_for_job
+from conftest import FINAL, QUICK, UNREACHABLE, read_events, wait_for_job
 
 from planner.plan import Plan
 
@@ -40,7 +40,7 @@ def test_submit_and_fetch_the_plan(api):
 
 def test_events_stream_while_running(api):
     # An unreachable goal: the planner uses its whole (short) budget and reports as it goes.
-    job_id = submit(api, goal=UNREACHABLE_GOAL, time_limit=1.0)
+    job_id = submit(api, **UNREACHABLE, time_limit=1.0)
     events = read_events(api, f"/api/plans/{job_id}/events")
     names = [e for e, _ in events]
     assert names[0] == "status"
@@ -76,7 +76,7 @@ def test_best_cost_event(api):
 
 def test_cancel_running_and_queued(api):
     # Two long jobs fill both workers; a third waits in the queue.
-    long = {"goal": UNREACHABLE_GOAL, "time_limit": 30.0}
+    long = {**UNREACHABLE, "time_limit": 30.0}
     a, b, c = (submit(api, **long) for _ in range(3))
     wait_for_job(api, a, statuses={"running"})
     wait_for_job(api, b, statuses={"running"})
@@ -141,8 +141,9 @@ def test_batch_goals_and_items_and_cancel(api):
     assert r.status_code == 202, r.text
     batch = _wait_batch(api, r.json()["id"])
     assert [i["overrides"]["goal"] for i in batch["items"]] == goals
-    items = [{"seed": 1}, {"seed": 2, "goal": UNREACHABLE_GOAL, "time_limit": 30.0}]
-    r = api.post("/api/batches", json={"scenario": QUICK, "items": items})
+    # Batch items share one scenario: the second one plans towards a goal out of reach.
+    items = [{"seed": 1}, {"seed": 2, "goal": UNREACHABLE["goal"], "time_limit": 30.0}]
+    r = api.post("/api/batches", json={"scenario": UNREACHABLE["scenario"], "items": items})
     assert r.status_code == 202, r.text
     batch_id = r.json()["id"]
     second = r.json()["jobs"][1]

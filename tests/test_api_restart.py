@@ -6,9 +6,9 @@ from __future__ import annotations
 import signal
 import sqlite3
 
-from conftest import FINAL, QUICK, UNREACHABLE_GOAL, wait_for_job
+from conftest import FINAL, QUICK, UNREACHABLE, wait_for_job
 
-LONG = {"goal": UNREACHABLE_GOAL, "time_limit": 60.0}
+LONG = {**UNREACHABLE, "time_limit": 60.0}
 
 
 def submit(client, **body) -> str:

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 from hypothesis import HealthCheck, assume, given, settings
@@ -27,7 +28,7 @@ from planner.scenario import parse_scenario
 from planner.stable_push import StablePushModel
 
 SETTINGS = settings(
-    max_examples=120,
+    max_examples=int(os.environ.get("PREPUSH_HYPOTHESIS_EXAMPLES", "120")),
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
     derandomize=True,
@@ -50,7 +51,8 @@ def scenarios(draw) -> dict:
     mus = [draw(st.floats(0.0, 1.5)) for _ in range(4)]
     pushers = [
         segment("left", (-a, z0), (-a, z1), mus[0], points=draw(st.integers(2, 6))),
-        point("right", (a, draw(st.floats(-b, b))), mus[1]),
+        # Strictly inside the edge: on a corner a point pusher has no unique normal.
+        point("right", (a, draw(st.floats(-0.9 * b, 0.9 * b))), mus[1]),
         segment("bottom", (x0, -b), (x1, -b), mus[2], points=draw(st.integers(2, 6))),
         segment("top", (a, b), (-a, b), mus[3], points=3),
     ]

@@ -88,6 +88,12 @@ def test_pusher_across_two_edges():
     assert_names(doc, "pushers.0.segment", "edge")
 
 
+def test_point_pusher_on_a_corner():
+    # On a corner the inward normal is not defined (each edge gives another one).
+    doc = box_doc(pushers=[{"name": "corner", "point": [0.05, 0.0125], "friction": 0.6}])
+    assert_names(doc, "pushers.0.point", "corner")
+
+
 def test_pusher_with_both_or_no_geometry():
     doc = box_doc()
     doc["pushers"][0]["point"] = [-0.05, 0.0]
