@@ -543,9 +543,19 @@ class TRRTStar:
         switch_at = [m for m in range(2, len(path)) if labels[m] != labels[m - 1]]
         if not switch_at or len(path) < 3:
             return
-        m = switch_at[self.rng.integers(len(switch_at))]
-        i = int(self.rng.integers(0, m))
-        j = int(self.rng.integers(m, len(path)))
+        if self.rng.random() < 0.5:
+            # Whole pushes: from where one starts to where a later one ends.
+            starts = [0, *(m - 1 for m in switch_at)]
+            ends = [*(m - 1 for m in switch_at), len(path) - 1]
+            i = starts[self.rng.integers(len(starts))]
+            later = [e for e in ends if e > i + 1]
+            if not later:
+                return
+            j = later[self.rng.integers(len(later))]
+        else:
+            m = switch_at[self.rng.integers(len(switch_at))]
+            i = int(self.rng.integers(0, m))
+            j = int(self.rng.integers(m, len(path)))
         qi, qj = tree.q[path[i]], tree.q[path[j]]
         d = float(self.distance(qi, qj))
         n = math.ceil(d / s.step - 1e-9)
