@@ -4,10 +4,9 @@ of pushers.
     .venv/bin/python benchmarks/bench_growth.py [--trials 10] [--json FILE]
 
 Distance: the square prism with 0.6-friction side and bottom pushers, goals (d, 0, 0) and
-(d, 0, 5 deg), time to the first plan (beyond 45 mm, or with more turn at the longer
-distances, the finger patch leaves the 100 x 25 mm face). Pushers: the low-friction offset
-regrasp with 2 to 10 pushers (the left, bottom and right pushers, then extra bottom and
-top segments that rarely help).
+(d, 0, 5 deg), time to the first plan (from 45 mm on, the finger patch leaves the
+100 x 25 mm face). Pushers: the low-friction offset regrasp with 2 to 10 pushers (the
+left, bottom and right pushers, then extra bottom and top segments that rarely help).
 Memory: the peak traced by tracemalloc over one plan, and the tree's own arrays.
 """
 
@@ -64,7 +63,7 @@ def main() -> None:
 
     base = load_scenario("square-prism-offset-high-friction")
     print(f"{'goal':>24s} {'success':>8s} {'median':>9s} {'max':>9s} {'nodes':>6s} {'peak':>8s}")
-    for d_mm in (5, 10, 20, 30, 40, 45):
+    for d_mm in (5, 10, 20, 30, 40):
         for turn in (False, True):
             theta = math.radians(5) if turn else 0.0
             goal = [d_mm * 1e-3, 0.0, theta]
