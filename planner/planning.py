@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -50,25 +51,16 @@ def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Ar
 
 
 def trrt_settings(scenario: Scenario, **overrides) -> TRRTSettings:
+    """The planner core's settings from the scenario's ``planner`` block (fields of the same
+    name), its length scale and bounds; ``overrides`` win."""
     p = scenario.spec.planner
     low, high = default_bounds(scenario)
-    values = dict(
-        step=p.step,
+    same_name = {f.name for f in dataclasses.fields(TRRTSettings)} & set(type(p).model_fields)
+    values = {name: getattr(p, name) for name in same_name}
+    values.update(
         rho=scenario.rho,
         goal_position_tolerance=p.goal_tolerance.position,
         goal_angle_tolerance=p.goal_tolerance.angle,
-        goal_bias=p.goal_bias,
-        max_switch_overs=p.max_switch_overs,
-        time_limit=p.time_limit,
-        max_iterations=p.max_iterations,
-        max_nodes=p.max_nodes,
-        seed=p.seed,
-        switch_cost=p.switch_cost,
-        keep_cost=p.keep_cost,
-        near_radius=p.near_radius,
-        temperature=p.temperature,
-        temperature_rate=p.temperature_rate,
-        max_fails=p.max_fails,
         bounds_low=tuple(low),
         bounds_high=tuple(high),
     )

@@ -106,8 +106,7 @@ class PlannerSettings(_Model):
     seed: int = Field(0, ge=0)
     rho: Finite | None = Field(None, gt=0, description="Length scale of theta in the metric.")
     switch_cost: Finite = Field(1.0, ge=0)
-    keep_cost: Finite = Field(0.1, ge=0)
-    length_weight: Finite = Field(10.0, ge=0, description="Cost per metre of path.")
+    keep_cost: Finite = Field(0.1, ge=0, description="Path cost per unit step.")
     margin: Finite = Field(0.0, ge=0, lt=1, description="Friction fraction a step must spare.")
     near_radius: Finite = Field(5e-3, gt=0, description="RRT* neighbourhood, m.")
     temperature: Finite = Field(

@@ -51,8 +51,8 @@ class TRRTSettings:
     max_nodes: int = 200_000
     seed: int = 0
     switch_cost: float = 1.0
-    keep_cost: float = 0.02
-    near_radius: float = 3e-3
+    keep_cost: float = 0.1
+    near_radius: float = 5e-3
     near_count: int = 12
     max_extend_steps: int = 60
     goal_candidates: int = 8

@@ -218,6 +218,18 @@ def api(api_server):
 
 
 # ----------------------------------------------------------------------------- helpers
+
+CHECK_ARGS = ("--pose", "0", "0", "0", "--motion", "0.001", "0", "0")
+"""``prepush check`` arguments for a 1 mm push along +x from the start pose."""
+
+
+def run_prepush(*args: str, check: bool = False) -> subprocess.CompletedProcess:
+    """The ``prepush`` command in a subprocess (``python -m planner.cli``), text output."""
+    return subprocess.run(
+        [sys.executable, "-m", "planner.cli", *args], capture_output=True, text=True, check=check
+    )
+
+
 # Plain functions for API tests (``from conftest import wait_for_job, read_events``).
 
 FINAL = {"done", "failed", "cancelled", "interrupted"}

@@ -6,11 +6,10 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import run_prepush
 
 from planner.bench import TABLE_II
 from planner.plan import Plan, recheck
@@ -244,21 +243,8 @@ def test_generic_core_with_a_test_double():
 
 def test_cli_plan_writes_a_plan_and_reports(tmp_path):
     out = tmp_path / "p.json"
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "planner.cli",
-            "plan",
-            "square-prism-offset-high-friction",
-            "--seed",
-            "2",
-            "--out",
-            str(out),
-            "--quiet",
-        ],
-        capture_output=True,
-        text=True,
+    run = run_prepush(
+        "plan", "square-prism-offset-high-friction", "--seed", "2", "--out", str(out), "--quiet"
     )
     assert run.returncode == 0, run.stderr
     assert "switch-overs" in run.stdout and "final error" in run.stdout
@@ -273,18 +259,6 @@ def test_cli_plan_writes_a_plan_and_reports(tmp_path):
     ],
 )
 def test_cli_plan_refuses_bad_input(args, needle):
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "planner.cli",
-            "plan",
-            "square-prism-offset-high-friction",
-            "--quiet",
-            *args,
-        ],
-        capture_output=True,
-        text=True,
-    )
+    run = run_prepush("plan", "square-prism-offset-high-friction", "--quiet", *args)
     assert run.returncode == 2
     assert needle in run.stderr and "Traceback" not in run.stderr

@@ -5,9 +5,9 @@ from __future__ import annotations
 import copy
 import json
 import subprocess
-import sys
 
 import pytest
+from conftest import CHECK_ARGS, run_prepush
 from mechanics_support import box_doc, segment
 
 from planner.scenario import ScenarioError, parse_scenario
@@ -178,25 +178,7 @@ def test_json_text_is_validated_too():
 
 
 def run_check(path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "planner.cli",
-            "check",
-            str(path),
-            "--pose",
-            "0",
-            "0",
-            "0",
-            "--motion",
-            "0.001",
-            "0",
-            "0",
-        ],
-        capture_output=True,
-        text=True,
-    )
+    return run_prepush("check", str(path), *CHECK_ARGS)
 
 
 def test_cli_refuses_a_bad_scenario_file(tmp_path):

@@ -1,8 +1,8 @@
 """The built-in scenarios load and the CLI answers."""
 
 import json
-import subprocess
-import sys
+
+from conftest import CHECK_ARGS, run_prepush
 
 from planner.scenario import builtin_names, load_scenario
 
@@ -15,26 +15,7 @@ def test_builtins_load():
 
 
 def test_cli_check_prints_json():
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "planner.cli",
-            "check",
-            "square-prism-offset-high-friction",
-            "--pose",
-            "0",
-            "0",
-            "0",
-            "--motion",
-            "0.001",
-            "0",
-            "0",
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    out = run_prepush("check", "square-prism-offset-high-friction", *CHECK_ARGS, check=True)
     answer = json.loads(out.stdout)
     assert answer["stable"] is True
     assert [p["name"] for p in answer["pushers"]] == ["left", "right", "bottom"]
