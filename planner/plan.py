@@ -115,14 +115,14 @@ class StepCheck:
     stable: bool
     grasp_kept: bool
     margin: float
+    """Friction fraction to spare at the scenario's friction (NaN unless asked for)."""
 
 
-def recheck(plan: Plan, margin: float | None = None) -> list[StepCheck]:
+def recheck(plan: Plan, margin: float | None = None, with_margins: bool = False) -> list[StepCheck]:
     """Re-check every step of a plan with the mechanics, independently of the planner:
-    is each step a stable push by its pusher, and does it keep the grasp?
-
-    ``margin`` (friction fraction) defaults to the one the plan was made with.
-    """
+    is each step a stable push by its pusher (with the robustness ``margin``, by default
+    the one the plan was made with), and does it keep the grasp? ``with_margins`` also
+    reports each step's friction margin at the scenario's friction (slower)."""
     scenario = Scenario(plan.scenario)
     model = StablePushModel(scenario, margin=plan.margin if margin is None else margin)
     index = {name: i for i, name in enumerate(model.names)}
@@ -140,7 +140,7 @@ def recheck(plan: Plan, margin: float | None = None) -> list[StepCheck]:
                     pusher=push.pusher,
                     stable=stable,
                     grasp_kept=scenario.grasp_maintained(poses[j + 1]),
-                    margin=float("nan"),
+                    margin=model.check(q, dq).pushers[i].margin if with_margins else math.nan,
                 )
             )
     return out

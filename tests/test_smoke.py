@@ -1,6 +1,8 @@
 """The built-in scenarios load and the CLI answers."""
 
 import json
+import subprocess
+import sys
 
 from conftest import CHECK_ARGS, run_prepush
 
@@ -19,3 +21,15 @@ def test_cli_check_prints_json():
     answer = json.loads(out.stdout)
     assert answer["stable"] is True
     assert [p["name"] for p in answer["pushers"]] == ["left", "right", "bottom"]
+
+
+def test_planner_imports_without_web_or_physics_dependencies():
+    code = (
+        "import sys, planner\n"
+        "from planner import load_scenario, plan_regrasp\n"
+        "plan = plan_regrasp(load_scenario('square-prism-offset-high-friction'))\n"
+        "assert plan.found\n"
+        "print(sorted(m for m in ('fastapi', 'uvicorn', 'viser', 'mujoco') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
