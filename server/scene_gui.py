@@ -26,6 +26,11 @@ def _user(post: Post, kind: str, make=lambda e: e.target.value):
     return cb
 
 
+def _edits(handle, post: Post, section: str, field: str, convert=float) -> None:
+    """Wire a GUI control to a scenario edit ``{section: {field: convert(value)}}``."""
+    handle.on_update(_user(post, "edit", lambda e: {section: {field: convert(e.target.value)}}))
+
+
 class SceneGui:
     def __init__(self, server: viser.ViserServer, post: Post, builtins: list[str]):
         self.server = server
@@ -49,19 +54,13 @@ class SceneGui:
             self.finger_friction = gui.add_slider(
                 "Finger friction μ", min=0.0, max=1.5, step=0.01, initial_value=0.5
             )
-            self.finger_friction.on_update(
-                _user(post, "edit", lambda e: {"fingers": {"friction": e.target.value}})
-            )
+            _edits(self.finger_friction, post, "fingers", "friction")
             self.grip = gui.add_slider(
                 "Grip force (N)", min=0.5, max=40.0, step=0.1, initial_value=9.0
             )
-            self.grip.on_update(
-                _user(post, "edit", lambda e: {"fingers": {"grip_force": e.target.value}})
-            )
+            _edits(self.grip, post, "fingers", "grip_force")
             self.mass = gui.add_number("Mass (g)", initial_value=200.0, min=1.0, step=1.0)
-            self.mass.on_update(
-                _user(post, "edit", lambda e: {"object": {"mass": e.target.value / 1e3}})
-            )
+            _edits(self.mass, post, "object", "mass", lambda grams: grams / 1e3)
 
         with gui.add_folder("Pushers") as self.pusher_folder:
             self.pusher_list = gui.add_folder("Friction", expand_by_default=True)
@@ -86,21 +85,15 @@ class SceneGui:
 
         with gui.add_folder("Planner"):
             self.seed = gui.add_number("Seed", initial_value=0, min=0, step=1)
-            self.seed.on_update(
-                _user(post, "edit", lambda e: {"planner": {"seed": int(e.target.value)}})
-            )
+            _edits(self.seed, post, "planner", "seed", int)
             self.time_limit = gui.add_slider(
                 "Time budget (s)", min=0.1, max=20.0, step=0.1, initial_value=5.0
             )
-            self.time_limit.on_update(
-                _user(post, "edit", lambda e: {"planner": {"time_limit": e.target.value}})
-            )
+            _edits(self.time_limit, post, "planner", "time_limit")
             self.margin = gui.add_slider(
                 "Robustness margin", min=0.0, max=0.9, step=0.01, initial_value=0.0
             )
-            self.margin.on_update(
-                _user(post, "edit", lambda e: {"planner": {"margin": e.target.value}})
-            )
+            _edits(self.margin, post, "planner", "margin")
             self.switch_overs = gui.add_number("Max switch-overs", initial_value=0, min=0, step=1)
             self.switch_overs.on_update(
                 _user(

@@ -48,16 +48,13 @@ def side_needed() -> float:
     return M * G / (2 * MU_F * F + INERTIA)
 
 
+def prism(pushers, grip: float = F):
+    """The test's prism (A x B half-sizes, mass M, finger friction MU_F, step H)."""
+    return box(a=A, b=B, mass=M, grip=grip, mu_f=MU_F, time_step=H, pushers=pushers)
+
+
 def side_box(mu: float, pushers=None, grip: float = F):
-    return box(
-        a=A,
-        b=B,
-        mass=M,
-        grip=grip,
-        mu_f=MU_F,
-        time_step=H,
-        pushers=pushers or [segment("left", (-A, -B), (-A, B), mu)],
-    )
+    return prism(pushers or [segment("left", (-A, -B), (-A, B), mu)], grip)
 
 
 def test_side_push_motion_wrench_by_hand():
@@ -151,15 +148,7 @@ def test_upper_side_segment_cannot_balance_torque():
 
 
 def bottom_box(mu: float, grip: float = F):
-    return box(
-        a=A,
-        b=B,
-        mass=M,
-        grip=grip,
-        mu_f=MU_F,
-        time_step=H,
-        pushers=[segment("bottom", (-A, -B), (A, -B), mu, points=7)],
-    )
+    return prism([segment("bottom", (-A, -B), (A, -B), mu, points=7)], grip)
 
 
 def bottom_needed(phi: float) -> float:
