@@ -109,6 +109,9 @@ class PlannerSettings(_Model):
     keep_cost: Finite = Field(0.1, ge=0, description="Path cost per unit step.")
     margin: Finite = Field(0.0, ge=0, lt=1, description="Friction fraction a step must spare.")
     near_radius: Finite = Field(5e-3, gt=0, description="RRT* neighbourhood, m.")
+    keep_pusher_rate: Finite = Field(
+        0.4, ge=0, le=1, description="Random extensions that keep the parent's pusher."
+    )
     temperature: Finite = Field(
         0.05, gt=0, description="Initial T-RRT temperature (per unit of normalised cost)."
     )

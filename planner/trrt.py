@@ -60,6 +60,8 @@ class TRRTSettings:
     """Probability of sampling around the goal (normal, ``goal_region_sigma`` in metric)."""
     goal_region_sigma: float = 5e-3
     shortcut_rate: float = 0.2
+    keep_pusher_rate: float = 0.4
+    """Fraction of random extensions that only take steps with the parent's pusher."""
     """Once a plan exists, the fraction of iterations spent shortcutting it."""
     """Nodes near the goal (and as many random ones) tried for a goal-biased extension."""
     temperature: float = 0.05
@@ -378,6 +380,7 @@ class TRRTStar:
             if on_progress is not None and now - last_report >= s.progress_every:
                 report()
             it += 1
+            only = None
             if best is not None and self.rng.random() < s.shortcut_rate:
                 # Anytime phase: try to replace a stretch of the best path that switches
                 # pushers by one straight push.
@@ -396,7 +399,11 @@ class TRRTStar:
             else:
                 target = self._sample(low, high)
                 parent = nn.nearest(target)
-            for node in self._extend(tree, nn, parent, target, goal, goal_scale):
+                if self.rng.random() < s.keep_pusher_rate:
+                    # Grow a branch that keeps one pusher: switch-overs are what the plan
+                    # is ranked by, and branches that never switch are rare otherwise.
+                    only = tree.best_label(parent) if parent else self.rng.integers(self.labels)
+            for node in self._extend(tree, nn, parent, target, goal, goal_scale, only):
                 if self.in_goal(tree.q[node], goal):
                     goal_nodes.append(node)
 
@@ -420,6 +427,7 @@ class TRRTStar:
         target: Array,
         goal: Array,
         goal_scale: float,
+        only: int | None = None,
     ) -> list[int]:
         """Take unit steps from ``parent`` towards ``target`` while each passes the
         transition test, keeps the grasp and is a stable push (Algorithm 1's inner loop).
@@ -449,11 +457,14 @@ class TRRTStar:
             if not valid[j]:
                 self.stats["grasp_lost"] += 1
                 break
-            if not feasible[j].any():
+            labels = feasible[j]
+            if only is not None:
+                labels = labels & (np.arange(self.labels) == only)
+            if not labels.any():
                 self.stats["not_stable"] += 1
                 break
             self.stats["steps_added"] += 1
-            parent = self._connect(tree, nn, parent, chain[k + 1], feasible[j])
+            parent = self._connect(tree, nn, parent, chain[k + 1], labels)
             added.append(parent)
             if tree.size >= s.max_nodes:
                 break
