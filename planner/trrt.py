@@ -329,14 +329,21 @@ class TRRTStar:
             return int(tree.switches[node, label]), float(tree.cost[node, label])
 
         def update_best() -> None:
-            # Rewiring can lower any goal node's cost, so rank them all again.
+            # Rewiring can lower any goal node's cost, so rank them all again: fewest
+            # switch-overs first, then least cost, over every (goal node, pusher).
             nonlocal best
-            for g in goal_nodes:
-                lab = tree.best_label(g)
-                if best is None or best_key(g, lab) < best_key(*best):
-                    best = (g, lab)
-                    sw, cost = best_key(g, lab)
-                    history.append((time.perf_counter() - t0, it, cost, sw, tree.size))
+            if not goal_nodes:
+                return
+            g = np.asarray(goal_nodes)
+            cost = tree.cost[g].ravel()
+            sw = np.where(np.isfinite(cost), tree.switches[g].ravel(), np.iinfo(np.int64).max)
+            fewest = np.flatnonzero(sw == sw.min())
+            k = int(fewest[np.argmin(cost[fewest])])
+            node, lab = int(g[k // self.labels]), k % self.labels
+            if best is None or best_key(node, lab) < best_key(*best):
+                best = (node, lab)
+                n_sw, c = best_key(node, lab)
+                history.append((time.perf_counter() - t0, it, c, n_sw, tree.size))
 
         def report(done: bool = False) -> None:
             nonlocal reported, last_report
