@@ -22,21 +22,9 @@ import httpx
 from playwright.sync_api import sync_playwright
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from conftest import serve_process
+from conftest import CHROMIUM_FLAGS, serve_process
 
 from planner.scenario import builtin_names
-
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 
 
 def measure(browser, name: str, folder: Path, nudges: int = 4) -> list[dict]:
@@ -90,7 +78,9 @@ def main() -> None:
     names = sys.argv[1:] or builtin_names()
     chromium = os.environ.get("PREPUSH_CHROMIUM", "/usr/bin/chromium")
     with sync_playwright() as p, TemporaryDirectory() as tmp:
-        browser = p.chromium.launch(executable_path=chromium, headless=True, args=CHROMIUM_ARGS)
+        browser = p.chromium.launch(
+            executable_path=chromium, headless=True, args=list(CHROMIUM_FLAGS)
+        )
         for name in names:
             rows = measure(browser, name, Path(tmp))
 

@@ -219,6 +219,19 @@ def api(api_server):
 
 # ----------------------------------------------------------------------------- helpers
 
+CHROMIUM_FLAGS = (
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+)
+"""Headless Debian chromium as root on a machine with no network but loopback."""
+
 CHECK_ARGS = ("--pose", "0", "0", "0", "--motion", "0.001", "0", "0")
 """``prepush check`` arguments for a 1 mm push along +x from the start pose."""
 

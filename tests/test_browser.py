@@ -18,23 +18,12 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import serve_process
+from conftest import CHROMIUM_FLAGS, serve_process
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
 
 SCENARIO = "square-prism-offset-high-friction"
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-CHROMIUM_FLAGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 
 
 def _in_ci() -> bool:
@@ -69,7 +58,9 @@ def browser():
         _unavailable("playwright for Python is not installed")
     with sync_playwright() as p:
         try:
-            b = p.chromium.launch(executable_path=executable, headless=True, args=CHROMIUM_FLAGS)
+            b = p.chromium.launch(
+                executable_path=executable, headless=True, args=list(CHROMIUM_FLAGS)
+            )
         except Exception as exc:  # the browser is there but does not start
             _unavailable(f"chromium at {executable} did not start: {exc}")
         yield b
