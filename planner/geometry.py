@@ -108,28 +108,6 @@ def is_simple(profile: Array) -> bool:
     return True
 
 
-def points_in_polygon(points: Array, profile: Array) -> NDArray[np.bool_]:
-    """Even-odd rule membership of points (..., 2) in the polygon (N, 2)."""
-    x, z = points[..., 0:1], points[..., 1:2]
-    ax, az = profile[:, 0], profile[:, 1]
-    bx, bz = np.roll(ax, -1), np.roll(az, -1)
-    straddle = (az > z) != (bz > z)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = ax + (z - az) * (bx - ax) / (bz - az)
-    return (np.count_nonzero(straddle & (x < x_cross), axis=-1) % 2) == 1
-
-
-def distance_to_boundary(points: Array, profile: Array) -> Array:
-    """Euclidean distance (...,) from points (..., 2) to the polygon's boundary."""
-    a = profile
-    b = np.roll(profile, -1, axis=0)
-    e = b - a
-    p = points[..., None, :] - a
-    t = np.clip((p * e).sum(-1) / (e * e).sum(-1), 0.0, 1.0)
-    d = p - t[..., None] * e
-    return np.sqrt((d * d).sum(-1)).min(-1)
-
-
 def edge_of(profile: Array, p: Array, q: Array | None = None, tol: float = 1e-9) -> int | None:
     """Index i of the edge (profile[i], profile[i+1]) that contains point p (and q, if given),
     or None. The tolerance is a distance in metres."""
@@ -159,8 +137,8 @@ def inward_normal(profile_ccw: Array, edge: int) -> tuple[Array, Array]:
 
 
 class Polygon:
-    """A polygon with its edge arrays precomputed, for repeated membership and clearance
-    queries in the planner's inner loop."""
+    """A polygon with its edge arrays precomputed: membership (even-odd rule) and clearance
+    (distance to the boundary) for batches of points, as the planner's inner loop needs."""
 
     def __init__(self, vertices: Array):
         self.a = np.asarray(vertices, dtype=float)

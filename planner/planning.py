@@ -13,7 +13,7 @@ import numpy as np
 from planner import geometry
 from planner.geometry import Array
 from planner.plan import HistoryPoint, Plan, Push, pose_error
-from planner.scenario import Scenario
+from planner.scenario import Scenario, patch_on_profile
 from planner.stable_push import StablePushModel
 from planner.trrt import Progress, Tree, TRRTResult, TRRTSettings, TRRTStar
 
@@ -36,15 +36,11 @@ def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
 
 def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Array], Array]:
     """(B, 3) poses -> (B,) bool: the whole finger disc on the profile, origin in bounds."""
-    polygon = geometry.Polygon(scenario.profile)
     f = np.asarray(scenario.spec.fingers.center, dtype=float)
     radius = scenario.spec.fingers.radius
 
     def valid(q: Array) -> Array:
-        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
-        dx, dz = f[0] - q[:, 0], f[1] - q[:, 1]
-        centre = np.stack([c * dx - s * dz, s * dx + c * dz], axis=1)  # R^T (f - o)
-        ok = polygon.contains(centre) & (polygon.clearance(centre) >= radius)
+        ok = patch_on_profile(scenario.polygon, f, radius, q)
         return ok & np.all((q[:, :2] >= low[:2]) & (q[:, :2] <= high[:2]), axis=1)
 
     return valid

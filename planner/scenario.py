@@ -166,7 +166,7 @@ class ScenarioSpec(_Model):
                     "where its normal is not defined; move it onto an edge"
                 )
         if self.object.com is not None:
-            if not geometry.points_in_polygon(np.asarray(self.object.com), profile):
+            if not geometry.Polygon(profile).contains(np.asarray([self.object.com]))[0]:
                 raise ValueError("object.com: centre of mass must lie inside the profile")
         if not grasp_on_profile(self, np.asarray(self.start, dtype=float), profile):
             raise ValueError(
@@ -176,13 +176,22 @@ class ScenarioSpec(_Model):
         return self
 
 
+def patch_on_profile(
+    polygon: geometry.Polygon, center: np.ndarray, radius: float, q: np.ndarray
+) -> np.ndarray:
+    """(B,) bool: does the whole finger disc (``center`` (2,) in the gripper frame) lie
+    inside the object's profile at each pose of q (B, 3)?"""
+    c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+    dx, dz = center[0] - q[:, 0], center[1] - q[:, 1]
+    centre = np.stack([c * dx - s * dz, s * dx + c * dz], axis=1)  # R(theta)^T (f - o)
+    return polygon.contains(centre) & (polygon.clearance(centre) >= radius)
+
+
 def grasp_on_profile(spec: ScenarioSpec, q: np.ndarray, profile_ccw: np.ndarray) -> bool:
-    """True when the whole finger disc lies inside the object's profile at pose q."""
-    c = geometry.to_object(q, np.asarray([spec.fingers.center], dtype=float))
-    return bool(
-        geometry.points_in_polygon(c, profile_ccw)[0]
-        and geometry.distance_to_boundary(c, profile_ccw)[0] >= spec.fingers.radius
-    )
+    """True when the whole finger disc lies inside the object's profile at pose q (3,)."""
+    f = spec.fingers
+    polygon = geometry.Polygon(profile_ccw)
+    return bool(patch_on_profile(polygon, np.asarray(f.center, float), f.radius, q[None])[0])
 
 
 class Scenario:
@@ -196,6 +205,7 @@ class Scenario:
     def __init__(self, spec: ScenarioSpec):
         self.spec = spec
         self.profile = geometry.counter_clockwise(np.asarray(spec.object.profile, dtype=float))
+        self.polygon = geometry.Polygon(self.profile)
         self.mass = spec.object.mass
         self.com = (
             np.asarray(spec.object.com, dtype=float)
@@ -221,7 +231,9 @@ class Scenario:
         return [p.name for p in self.spec.pushers]
 
     def grasp_maintained(self, q: np.ndarray) -> bool:
-        return grasp_on_profile(self.spec, np.asarray(q, dtype=float), self.profile)
+        f = self.spec.fingers
+        q = np.asarray(q, dtype=float).reshape(1, 3)
+        return bool(patch_on_profile(self.polygon, np.asarray(f.center, float), f.radius, q)[0])
 
     def with_changes(self, **changes: object) -> Scenario:
         """A new validated scenario with top-level fields replaced (nested dicts merge)."""
