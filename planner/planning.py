@@ -15,7 +15,7 @@ from planner.geometry import Array
 from planner.plan import HistoryPoint, Plan, Push, pose_error
 from planner.scenario import Scenario, patch_on_profile
 from planner.stable_push import StablePushModel
-from planner.trrt import Progress, Tree, TRRTResult, TRRTSettings, TRRTStar
+from planner.trrt import Progress, TRRTResult, TRRTSettings, TRRTStar
 
 
 def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
@@ -88,23 +88,12 @@ def plan_regrasp(
         labels=len(model.pushers),
         settings=settings,
     )
-    if not planner.state_valid(scenario.goal[None])[0]:
-        # No search can end where the finger patch is off the object (or out of bounds).
-        result = TRRTResult(
-            False,
-            "goal pose does not keep the grasp (finger patch off the object)",
-            [],
-            [],
-            Tree(len(model.pushers)),
-            0,
-            0.0,
-            [],
-            {},
-        )
-        result.tree.add(scenario.start)
-    else:
-        result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
+    result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
     return to_plan(scenario, model, result, settings, time.perf_counter() - t0)
+
+
+# The planner core's reasons, in the words of this problem.
+_REASONS = {"invalid goal": "goal pose does not keep the grasp (finger patch off the object)"}
 
 
 def to_plan(
@@ -122,7 +111,7 @@ def to_plan(
         scenario=scenario.spec,
         start=tuple(scenario.start),
         goal=tuple(scenario.goal),
-        reason=result.reason,
+        reason=_REASONS.get(result.reason, result.reason),
         planning_time_s=elapsed,
         iterations=result.iterations,
         tree_size=result.tree.size,

@@ -223,6 +223,7 @@ class NearestNeighbors:
 class TRRTResult:
     found: bool
     reason: str
+    """goal reached, time limit, iteration limit, node limit, cancelled, invalid goal."""
     path: list[int]
     """Node indices from the root to the best goal node."""
     labels: list[int]
@@ -366,7 +367,9 @@ class TRRTStar:
             reported = tree.size
             last_report = time.perf_counter()
 
-        while True:
+        if not self.state_valid(goal[None])[0]:
+            reason = "invalid goal"  # no search can end there
+        while reason != "invalid goal":
             update_best()
             if best is not None and best_key(*best)[0] <= s.max_switch_overs:
                 reason = "goal reached"
@@ -420,8 +423,6 @@ class TRRTStar:
         elapsed = time.perf_counter() - t0
         stats = dict(self.stats)
         if best is None:
-            if reason == "goal reached":
-                reason = "budget"
             return TRRTResult(False, reason, [], [], tree, it, elapsed, history, stats)
         nodes, labels = tree.path(*best)
         return TRRTResult(True, reason, nodes, labels, tree, it, elapsed, history, stats)
