@@ -438,6 +438,5 @@ __all__ = [
     "PusherVerdict",
     "StablePushModel",
     "check_push",
-    "geometry",
     "segment_friction_needed",
 ]
