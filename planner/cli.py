@@ -81,8 +81,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if changes:
         try:
             scenario = scenario.with_changes(**changes)
-        except Exception as exc:  # pydantic's error names the field
-            raise CliError(f"invalid option: {exc}") from None
+        except ScenarioError as exc:
+            raise CliError(str(exc)) from None
     limit = scenario.spec.planner.time_limit
     plan = plan_regrasp(scenario, on_progress=None if args.quiet else _progress_bar(limit))
     if args.out:

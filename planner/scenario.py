@@ -236,10 +236,11 @@ class Scenario:
         return bool(patch_on_profile(self.polygon, np.asarray(f.center, float), f.radius, q)[0])
 
     def with_changes(self, **changes: object) -> Scenario:
-        """A new validated scenario with top-level fields replaced (nested dicts merge)."""
+        """A new validated scenario with top-level fields replaced (nested dicts merge);
+        raises :class:`ScenarioError` naming the fields the changes broke."""
         data = self.spec.model_dump(mode="json")
         _merge(data, changes)
-        return Scenario(ScenarioSpec.model_validate(data))
+        return parse_scenario(data, source=f"{self.name!r} with changes")
 
     def to_json(self) -> str:
         return self.spec.model_dump_json(indent=2)

@@ -16,7 +16,6 @@ from pydantic import (
     Discriminator,
     Field,
     Tag,
-    ValidationError,
     model_validator,
 )
 
@@ -29,7 +28,6 @@ from planner.scenario import (
     ScenarioSpec,
     assets_dir,
     builtin_names,
-    describe_validation_error,
     load_scenario,
 )
 
@@ -510,9 +508,9 @@ def apply_overrides(
     if top:
         try:
             scenario = scenario.with_changes(**top)
-        except ValidationError as exc:
+        except ScenarioError as exc:
             errors = []
-            for path, reason in describe_validation_error(exc):
+            for path, reason in exc.errors:
                 name = _override_field(path, reason, changes)
                 if name is not None:
                     errors.append((f"{prefix}{name}", reason))

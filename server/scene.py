@@ -372,14 +372,8 @@ class LiveScene:
     def _apply(self, changes: dict, *, rebuild: bool = True, goal_from_gizmo=False) -> bool:
         try:
             scenario = self.scenario.with_changes(**changes)
-        except Exception as exc:
-            errors = getattr(exc, "errors", None)
-            if callable(errors):
-                text = "; ".join(
-                    f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in errors()
-                )
-            else:
-                text = str(exc)
+        except ScenarioError as exc:
+            text = "; ".join(f"{field}: {reason}" for field, reason in exc.errors)
             self._error(f"change refused — {text}")
             return False
         self.gui.errors.content = ""
