@@ -34,8 +34,8 @@ from collections.abc import Callable
 import numpy as np
 
 from planner import stable_push
+from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import load_scenario
-from planner.stable_push import StablePushModel
 
 # Issue targets, µs per check (None: no target, reported for information).
 TARGETS = {

@@ -12,9 +12,9 @@ from __future__ import annotations
 import argparse
 import statistics
 
+from planner.mechanics.stable_push import StablePushModel
 from planner.planning import plan_regrasp
 from planner.scenario import load_scenario
-from planner.stable_push import StablePushModel
 
 HARD = ["rectangular-prism-large", "t-shape", "square-prism-offset-low-friction"]
 

@@ -10,11 +10,11 @@ Usable without the server::
     assert all(step.stable and step.grasp_kept for step in recheck(plan))
 """
 
+from planner.mechanics.stable_push import PushCheck, StablePushModel, check_push
 from planner.plan import Plan, Push, recheck
 from planner.planning import plan_regrasp
 from planner.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
-from planner.stable_push import PushCheck, StablePushModel, check_push
-from planner.trrt import Progress, TRRTSettings, TRRTStar
+from planner.search.trrt import Progress, TRRTSettings, TRRTStar
 
 __all__ = [
     "Plan",

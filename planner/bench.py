@@ -15,10 +15,10 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 
+from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan, recheck
 from planner.planning import plan_regrasp
 from planner.scenario import Scenario, load_scenario
-from planner.stable_push import StablePushModel
 
 # (built-in scenario, paper's median planning time in s; None: not in Table II)
 TABLE_II: list[tuple[str, float | None]] = [

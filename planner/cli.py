@@ -33,7 +33,7 @@ def _load(path: str):
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from planner.stable_push import StablePushModel
+    from planner.mechanics.stable_push import StablePushModel
 
     scenario = _load(args.scenario)
     q = _finite_triple(args.pose, "--pose")

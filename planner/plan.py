@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import Pose, Scenario, ScenarioSpec
-from planner.stable_push import StablePushModel
 
 PLAN_VERSION = 1
 

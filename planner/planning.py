@@ -10,12 +10,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner import geometry
-from planner.geometry import Array
+from planner.mechanics import geometry
+from planner.mechanics.geometry import Array
+from planner.mechanics.stable_push import StablePushModel
 from planner.plan import HistoryPoint, Plan, Push, pose_error
 from planner.scenario import Scenario, patch_on_profile
-from planner.stable_push import StablePushModel
-from planner.trrt import Progress, TRRTResult, TRRTSettings, TRRTStar
+from planner.search.trrt import Progress, TRRTResult, TRRTSettings, TRRTStar
 
 
 def default_bounds(scenario: Scenario) -> tuple[Array, Array]:

@@ -24,7 +24,7 @@ from pydantic import (
     model_validator,
 )
 
-from planner import geometry
+from planner.mechanics import geometry
 
 GRAVITY = 9.81
 

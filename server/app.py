@@ -28,9 +28,9 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingRes
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan
 from planner.scenario import ScenarioSpec, builtin_names
-from planner.stable_push import StablePushModel
 from server.jobs import JobStore
 from server.models import (
     FINAL_STATUSES,

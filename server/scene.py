@@ -28,11 +28,11 @@ import viser
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse
 
-from planner import geometry
+from planner.mechanics import geometry
+from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan
 from planner.planning import default_bounds
 from planner.scenario import Scenario, ScenarioError, builtin_names, load_scenario, parse_scenario
-from planner.stable_push import StablePushModel
 from server.scene_gui import SceneGui
 from server.scene_objects import (
     FRICTION_COLOR,

@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 import viser
 
-from planner import geometry
+from planner.mechanics import geometry
 from planner.scenario import Scenario, ScenarioSpec
 
 # One colour per pusher index (RGB 0-255), cycled.
@@ -171,7 +171,7 @@ class PusherShape:
 
 
 def pusher_shapes(scenario: Scenario) -> list[PusherShape]:
-    from planner.contacts import pusher_contacts
+    from planner.mechanics.contacts import pusher_contacts
 
     out = []
     for spec in scenario.spec.pushers:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from conftest import QUICK
 
+from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import builtin_names, load_scenario
-from planner.stable_push import StablePushModel
 
 
 def fields(response) -> dict[str, str]:

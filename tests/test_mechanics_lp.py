@@ -17,8 +17,8 @@ import pytest
 from mechanics_support import motion_wrench_by_hand
 from scipy.optimize import linprog
 
+from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import load_scenario
-from planner.stable_push import StablePushModel
 
 BAND = 1e-6
 

@@ -18,14 +18,14 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from mechanics_support import box_doc, map_points, point, rot, segment
 
-from planner.friction_cone import (
+from planner.mechanics.friction_cone import (
     friction_polygon,
     meets_sticking_set,
     sticking_lp,
     sticking_wrench_vertices,
 )
+from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import parse_scenario
-from planner.stable_push import StablePushModel
 
 SETTINGS = settings(
     max_examples=int(os.environ.get("PREPUSH_HYPOTHESIS_EXAMPLES", "120")),

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from mechanics_support import G, box, point, segment
 
+from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import load_scenario
-from planner.stable_push import StablePushModel
 
 A, B, M, F, MU_F = 0.05, 0.0125, 0.202, 9.0, 0.5
 H, D = 0.02, 2e-3  # a short step, so that the inertia term m d / h^2 = 1.01 N matters

@@ -12,11 +12,11 @@ import pytest
 from conftest import run_prepush
 
 from planner.bench import TABLE_II
+from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan, recheck
 from planner.planning import default_bounds, grasp_validator, plan_regrasp
 from planner.scenario import load_scenario
-from planner.stable_push import StablePushModel
-from planner.trrt import TRRTSettings, TRRTStar
+from planner.search.trrt import TRRTSettings, TRRTStar
 
 REGRASPS = [name for name, _ in TABLE_II]
 SEEDS = range(4)

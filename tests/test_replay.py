@@ -10,8 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from planner import geometry
 from planner.cli import main
+from planner.mechanics import geometry
+from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan, Push, pose_error
 from planner.planning import plan_regrasp
 from planner.replay import (
@@ -23,7 +24,6 @@ from planner.replay import (
 )
 from planner.replay.run import PushProfile
 from planner.scenario import Scenario, load_scenario
-from planner.stable_push import StablePushModel
 
 mujoco = pytest.importorskip("mujoco")
 

@@ -42,8 +42,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from planner.contacts import disc_points, pusher_contacts
-from planner.geometry import Array
+from planner.mechanics.contacts import disc_points, pusher_contacts
+from planner.mechanics.geometry import Array
 from planner.scenario import Scenario
 
 TIMESTEP = 5e-4

@@ -21,8 +21,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from planner import geometry
-from planner.geometry import Array
+from planner.mechanics import geometry
+from planner.mechanics.geometry import Array
 from planner.plan import Plan, pose_error
 from planner.replay.model import TIMESTEP, ReplayModel, build_model
 from planner.scenario import Scenario
@@ -241,7 +241,7 @@ def _pusher_wrench(rm: ReplayModel, data, i: int, q_obj: Array) -> tuple[Array, 
 
 def step_margins(scenario: Scenario, poses: Array, pusher: str) -> float | None:
     """Smallest friction fraction to spare over a push's steps (the mechanics' margin)."""
-    from planner.stable_push import StablePushModel
+    from planner.mechanics.stable_push import StablePushModel
 
     model = StablePushModel(scenario)
     i = model.names.index(pusher)

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner import geometry
-from planner.geometry import Array
-from planner.scenario import FingerSpec, PusherSpec
+from planner.mechanics import geometry
+from planner.mechanics.geometry import Array
+
+if TYPE_CHECKING:  # the scenario imports the mechanics, not the other way round
+    from planner.scenario import FingerSpec, PusherSpec
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ import cdd
 import numpy as np
 from scipy.optimize import linprog
 
-from planner.contacts import PusherContacts
-from planner.geometry import Array, cross2
+from planner.mechanics.contacts import PusherContacts
+from planner.mechanics.geometry import Array, cross2
 
 # Tolerance of the face test, relative to the wrench's size (rounding of the H-rep).
 FACE_TOLERANCE = 1e-10

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.geometry import Array
+from planner.mechanics.geometry import Array
 
 MotionValidator = Callable[[Array, Array], Array]
 StateValidator = Callable[[Array], Array]
@@ -56,14 +56,14 @@ class TRRTSettings:
     near_count: int = 12
     max_extend_steps: int = 60
     goal_candidates: int = 8
+    """Nodes near the goal (and as many random ones) tried for a goal-biased extension."""
     goal_region_bias: float = 0.1
     """Probability of sampling around the goal (normal, ``goal_region_sigma`` in metric)."""
     goal_region_sigma: float = 5e-3
     shortcut_rate: float = 0.2
+    """Once a plan exists, the fraction of iterations spent shortcutting it."""
     keep_pusher_rate: float = 0.4
     """Fraction of random extensions that only take steps with the parent's pusher."""
-    """Once a plan exists, the fraction of iterations spent shortcutting it."""
-    """Nodes near the goal (and as many random ones) tried for a goal-biased extension."""
     temperature: float = 0.05
     temperature_rate: float = 2.0
     max_fails: int = 20

@@ -13,17 +13,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner import geometry
-from planner.contacts import (
+from planner.mechanics import geometry
+from planner.mechanics.contacts import (
     FingerContacts,
     PusherContacts,
     finger_contacts,
     pusher_contacts,
 )
-from planner.friction_cone import (
+from planner.mechanics.friction_cone import (
     EQUALITY_TOLERANCE,
     FACE_TOLERANCE,
     SEPARATING_TEST_MAX_POINTS,
@@ -37,8 +38,10 @@ from planner.friction_cone import (
     sticking_witness,
     sticking_wrench_vertices,
 )
-from planner.geometry import Array
-from planner.scenario import Scenario
+from planner.mechanics.geometry import Array
+
+if TYPE_CHECKING:  # the scenario imports the mechanics, not the other way round
+    from planner.scenario import Scenario
 
 # Friction values searched when measuring how much friction a push needs.
 _MAX_FRICTION = 10.0
