@@ -33,7 +33,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner import stable_push
+from planner.mechanics import stable_push
 from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import load_scenario
 

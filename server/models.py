@@ -175,6 +175,12 @@ class CheckResponse(BaseModel):
     """The same document as ``prepush check`` prints."""
 
     stable: bool
+    grasp_holds: bool = Field(
+        description="Does the grasp alone hold the object at rest at the pose?"
+    )
+    hold_margin: float = Field(
+        description="Friction fraction the grasp alone spares (< 0: it slips)."
+    )
     pushers: list[PusherAnswer]
     motion_wrench: list[float]
     fingers: FingerAnswer

@@ -39,6 +39,8 @@ from planner.mechanics.friction_cone import (
     sticking_wrench_vertices,
 )
 from planner.mechanics.geometry import Array
+from planner.mechanics.grasp_hold import GraspHold, grasp_hold, hold_margin
+from planner.mechanics.limit_surface import LimitSurface, patch_limit_surface
 
 if TYPE_CHECKING:  # the scenario imports the mechanics, not the other way round
     from planner.scenario import Scenario
@@ -71,10 +73,14 @@ class PushCheck:
     """(n,) bool, True where the finger point sticks."""
     slip_velocity: Array
     """(n, 2) object velocity relative to the finger at each point, gripper frame, m/s."""
+    hold: GraspHold
+    """Does the grasp alone hold the object at rest at q (no pusher)?"""
 
     def to_dict(self) -> dict:
         return {
             "stable": self.stable,
+            "grasp_holds": self.hold.holds,
+            "hold_margin": self.hold.margin,
             "pushers": [
                 {
                     "name": v.name,
@@ -128,6 +134,11 @@ class StablePushModel:
         ]
         self.names = [p.name for p in self.pushers]
         self.polygon = friction_polygon(spec.facets)
+        self.patch_center = np.asarray(spec.fingers.center, dtype=float)
+        # The patch at rest: the continuous disc (exact), whatever discretises it in motion.
+        self.surface: LimitSurface = patch_limit_surface(
+            spec.fingers.radius, spec.fingers.grip_force, spec.fingers.friction
+        )
         self.margin = margin
         self.cones: list[WrenchCone] = [self.cone(p, p.friction) for p in self.pushers]
         # The cones the planner tests against: friction reduced by the robustness margin.
@@ -313,6 +324,16 @@ class StablePushModel:
         limit = np.full(len(offsets), self._slide_force)
         return sticking_wrench_vertices(offsets, limit, self.polygon, self.rho)
 
+    # ---------------------------------------------------------------- grasp hold
+
+    def grasp_hold(self, q: Array) -> GraspHold:
+        """Can the patch alone hold the object at rest at pose q (3,)? (no pusher)"""
+        return grasp_hold(self.surface, q, self.com, self.patch_center, self.weight)
+
+    def hold_margins(self, q: Array) -> Array:
+        """(B,) friction fraction the grasp spares holding the object at rest at q (B, 3)."""
+        return hold_margin(self.surface, q, self.com, self.patch_center, self.weight)
+
     # ---------------------------------------------------------------- full answer
 
     def check(self, q: Array, dq: Array) -> PushCheck:
@@ -345,6 +366,7 @@ class StablePushModel:
             finger_points=self.fingers.points.copy(),
             sticking=sticking.copy(),
             slip_velocity=mw.slip[0].copy(),
+            hold=self.grasp_hold(np.asarray(q, dtype=float)),
         )
 
     def friction_needed(self, required: Array, verts: Array, pusher: PusherContacts) -> float:
