@@ -1,4 +1,4 @@
-"""The ``prepush`` command: check, plan, bench, verify, serve."""
+"""The ``prepush`` command: check, plan, bench, verify, serve, scenario from-mesh."""
 
 from __future__ import annotations
 
@@ -124,6 +124,84 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return serve(args)
 
 
+def cmd_scenario_from_mesh(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from planner.mesh import MAX_MESH_BYTES, mesh_options, scenario_from_mesh
+
+    path = Path(args.mesh)
+    if not path.is_file():
+        raise CliError(f"no such mesh file: {path}")
+    if path.stat().st_size > MAX_MESH_BYTES:
+        raise CliError(
+            f"{path}: the file is {path.stat().st_size} bytes; at most {MAX_MESH_BYTES} "
+            "are accepted (decimate it first)"
+        )
+    values = {
+        "units": args.units,
+        "density": args.density,
+        "mass": args.mass,
+        "grasp_axis": args.grasp_axis,
+        "offset": args.offset,
+        "finger_radius": args.finger_radius,
+        "grip_force": args.grip,
+        "goal": args.goal,
+    }
+    try:
+        options = mesh_options({k: v for k, v in values.items() if v is not None})
+        made = scenario_from_mesh(path.read_bytes(), path.name, options)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+    r, spec = made.report, made.scenario.spec
+    for warning in r.warnings:
+        print(f"prepush scenario from-mesh: warning: {warning}", file=sys.stderr)
+    text = made.scenario.to_json()
+    summary = (
+        f"{spec.name}: {r.faces} triangles in {r.units}, {r.mass * 1e3:.4g} g, "
+        f"inertia {r.inertia:.4g} kg m^2, thickness {r.thickness * 1e3:.4g} mm, "
+        f"profile {r.profile_vertices} vertices ({'prism' if r.prism else 'not a prism'}), "
+        f"pushers {', '.join(p.name for p in spec.pushers)}; "
+        f"goal ({spec.goal[0] * 1e3:.3g} mm, {spec.goal[1] * 1e3:.3g} mm, "
+        f"{math.degrees(spec.goal[2]):.3g} deg)"
+    )
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+        print(summary, file=sys.stderr)
+        print(f"scenario written to {args.out}", file=sys.stderr)
+    else:
+        print(text)
+        print(summary, file=sys.stderr)
+    return 0
+
+
+def _add_scenario_commands(sub) -> None:
+    group = sub.add_parser("scenario", help="make scenarios").add_subparsers(
+        dest="scenario_command", required=True
+    )
+    p = group.add_parser(
+        "from-mesh",
+        help="a scenario from an STL, OBJ or PLY mesh of the part",
+        description="Section the mesh in the plane of motion through the grasp (the XZ plane "
+        "of the object frame, which puts the grasp axis on Y and the origin at the centre of "
+        "mass), take mass, centre of mass and inertia from the mesh, propose pushers on the "
+        "long straight edges and write a validated scenario. Lengths are SI (m, rad).",
+    )
+    p.add_argument("mesh", metavar="PART.stl", help="mesh file (.stl, .obj, .ply)")
+    p.add_argument("--units", choices=("mm", "m"), default="m", help="the file's length unit")
+    mass = p.add_mutually_exclusive_group(required=True)
+    mass.add_argument("--density", type=float, metavar="KG_M3")
+    mass.add_argument("--mass", type=float, metavar="KG")
+    p.add_argument(
+        "--grasp-axis", choices=("x", "y", "z"), default="y", help="mesh axis the fingers squeeze"
+    )
+    p.add_argument("--offset", type=float, metavar="D", help="section plane from the COM, m")
+    p.add_argument("--finger-radius", type=float, metavar="M")
+    p.add_argument("--grip", type=float, metavar="N", help="grip force per finger")
+    p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Z", "THETA"), help="m, m, rad")
+    p.add_argument("--out", metavar="scenario.json", help="write here (default: stdout)")
+    p.set_defaults(func=cmd_scenario_from_mesh)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="prepush", description="Stable prehensile pushing: check, plan, replay, serve."
@@ -168,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="scenario shown first in the scene")
     p.add_argument("--no-scene", action="store_true", help="API only")
     p.set_defaults(func=cmd_serve)
+
+    _add_scenario_commands(sub)
     return parser
 
 
@@ -177,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except CliError as exc:
-        print(f"prepush {args.command}: error: {exc}", file=sys.stderr)
+        command = " ".join(filter(None, (args.command, getattr(args, "scenario_command", None))))
+        print(f"prepush {command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -166,8 +166,16 @@ class ScenarioSpec(_Model):
                     "where its normal is not defined; move it onto an edge"
                 )
         if self.object.com is not None:
-            if not geometry.Polygon(profile).contains(np.asarray([self.object.com]))[0]:
-                raise ValueError("object.com: centre of mass must lie inside the profile")
+            # A real part's centre of mass may lie off its material (a ring, an L-bracket,
+            # the piece of a mesh's section the fingers hold), but not far from it.
+            com, polygon = np.asarray([self.object.com]), geometry.Polygon(profile)
+            size = float(np.ptp(profile, axis=0).max())
+            if not polygon.contains(com)[0] and polygon.clearance(com)[0] > size:
+                raise ValueError(
+                    "object.com: centre of mass must lie within the profile's own size of it "
+                    f"(it is {polygon.clearance(com)[0] * 1e3:.4g} mm off a profile "
+                    f"{size * 1e3:.4g} mm across)"
+                )
         if not grasp_on_profile(self, np.asarray(self.start, dtype=float), profile):
             raise ValueError(
                 "fingers: the finger patch is not on the object at the start pose "
