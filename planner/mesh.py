@@ -694,9 +694,10 @@ def scenario_from_mesh(
     document = scenario_document(source, options, part, sec, warnings)
     try:
         scenario = parse_scenario(document, source=f"from mesh {source}")
-    except ScenarioError as exc:
+    except ScenarioError as exc:  # fields of the document made: "scenario.<path>"
+        made = [(f"scenario.{f}" if f != "(document)" else "scenario", r) for f, r in exc.errors]
         hints = [("units", w) for w in warnings if "units" in w]
-        raise ScenarioError(exc.source, exc.errors + hints) from None
+        raise ScenarioError(exc.source, made + hints) from None
     props, scale = part.props, UNITS[options.units]
     report = MeshReport(
         source=source,

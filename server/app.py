@@ -18,10 +18,10 @@ import threading
 from collections.abc import AsyncIterator
 from importlib import metadata
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, FastAPI, Query, Request
+from fastapi import APIRouter, FastAPI, File, Form, Query, Request, UploadFile
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
@@ -29,8 +29,9 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from planner.mechanics.stable_push import StablePushModel
+from planner.mesh import MAX_MESH_BYTES, mesh_options, scenario_from_mesh
 from planner.plan import Plan
-from planner.scenario import ScenarioSpec, builtin_names
+from planner.scenario import ScenarioError, ScenarioSpec, builtin_names
 from server.jobs import JobStore
 from server.models import (
     FINAL_STATUSES,
@@ -40,6 +41,7 @@ from server.models import (
     CheckRequest,
     CheckResponse,
     ErrorResponse,
+    FromMeshResponse,
     Health,
     InputError,
     Job,
@@ -64,7 +66,10 @@ DEFAULT_LIMITS = {
     "max_batch": 200,
     "max_body": 1 << 20,
     "max_queued": 10_000,
+    "max_mesh": MAX_MESH_BYTES,
 }
+MESH_ROUTE = "/api/scenarios/from-mesh"
+MULTIPART_OVERHEAD = 64 << 10
 
 _ERRORS = {
     404: {"model": ErrorResponse, "description": "No such resource."},
@@ -150,25 +155,28 @@ def _install_error_handlers(app: FastAPI) -> None:
 
 
 class BodyLimitMiddleware:
-    """Refuse request bodies over ``limit`` bytes with a 413 that says so (JSON)."""
+    """Refuse request bodies over ``limit`` bytes (``path_limits`` for some paths) with a
+    413 that says so (JSON)."""
 
-    def __init__(self, app: ASGIApp, limit: int):
+    def __init__(self, app: ASGIApp, limit: int, path_limits: dict[str, int] | None = None):
         self.app = app
-        self.limit = limit
+        self.default = limit
+        self.path_limits = path_limits or {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        limit = self.path_limits.get(scope.get("path", ""), self.default)
         headers = dict(scope.get("headers") or [])
         length = headers.get(b"content-length")
         if length is not None:
             try:
-                too_big = int(length) > self.limit
+                too_big = int(length) > limit
             except ValueError:
                 too_big = False
             if too_big:
-                await self._refuse(scope, receive, send, int(length))
+                await self._refuse(scope, receive, send, limit, int(length))
                 return
         # Read the body (bounded), then hand it on.
         chunks: list[bytes] = []
@@ -181,8 +189,8 @@ class BodyLimitMiddleware:
                 return
             chunk = message.get("body", b"")
             size += len(chunk)
-            if size > self.limit:
-                await self._refuse(scope, receive, send, None)
+            if size > limit:
+                await self._refuse(scope, receive, send, limit, None)
                 return
             chunks.append(chunk)
             more = message.get("more_body", False)
@@ -198,12 +206,12 @@ class BodyLimitMiddleware:
 
         await self.app(scope, replay, send)
 
-    async def _refuse(self, scope, receive, send, length: int | None) -> None:
+    async def _refuse(self, scope, receive, send, limit: int, length: int | None) -> None:
         got = f"{length} bytes" if length is not None else "more than that"
         response = _error(
             413,
             "request body too large",
-            [("body", f"the body may be at most {self.limit} bytes; got {got}")],
+            [("body", f"the body may be at most {limit} bytes; got {got}")],
         )
         response.headers["connection"] = "close"
         await response(scope, receive, send)
@@ -311,6 +319,42 @@ def _api_router() -> APIRouter:
                 kind="not found",
             )
         return builtin_scenario(name).spec
+
+    @api.post(
+        "/scenarios/from-mesh",
+        response_model=FromMeshResponse,
+        tags=["scenarios"],
+        summary="A scenario from a mesh of the part (STL, OBJ, PLY)",
+    )
+    async def scenario_from_mesh_upload(
+        request: Request,
+        file: Annotated[UploadFile, File(description="The part's mesh: .stl, .obj or .ply.")],
+        units: Annotated[Literal["m", "mm"], Form(description="The file's length unit.")] = "m",
+        density: Annotated[float | None, Form(description="kg/m^3 (or mass).")] = None,
+        mass: Annotated[float | None, Form(description="kg (or density).")] = None,
+        grasp_axis: Annotated[
+            Literal["x", "y", "z"], Form(description="Mesh axis the fingers squeeze along.")
+        ] = "y",
+        offset: Annotated[float, Form(description="Section plane from the COM along Y, m.")] = 0.0,
+    ) -> dict[str, Any]:
+        """The same as ``prepush scenario from-mesh``: the section through the grasp as the
+        profile, mass properties from the mesh, pushers on the long straight edges. Nothing
+        is stored; the answer's ``report.warnings`` say what was assumed."""
+        values = {"units": units, "density": density, "mass": mass}
+        values |= {"grasp_axis": grasp_axis, "offset": offset}
+        limit = request.app.state.limits["max_mesh"]
+        try:
+            options = mesh_options({k: v for k, v in values.items() if v is not None})
+            data = await file.read(limit + 1)
+            async with request.app.state.mesh_slots:  # a few at a time, off the event loop
+                made = await asyncio.to_thread(
+                    scenario_from_mesh, data, file.filename or "mesh", options, limit
+                )
+        except ScenarioError as exc:
+            raise InputError(exc.errors, kind="invalid mesh") from None
+        finally:
+            await file.close()
+        return {"scenario": made.scenario.spec, "report": made.report}
 
     # ------------------------------------------------------------------ check
 
@@ -584,6 +628,7 @@ def create_app(
     max_batch: int = DEFAULT_LIMITS["max_batch"],
     max_body: int = DEFAULT_LIMITS["max_body"],
     max_queued: int = DEFAULT_LIMITS["max_queued"],
+    max_mesh: int = DEFAULT_LIMITS["max_mesh"],
 ) -> FastAPI:
     """The app. With ``scene=True`` it includes :mod:`server.scene`'s router and runs its
     ``scene_lifespan``; with ``scene=False`` nothing of viser is imported."""
@@ -637,10 +682,16 @@ def create_app(
         "max_batch": int(max_batch),
         "max_body": int(max_body),
         "max_queued": int(max_queued),
+        "max_mesh": int(max_mesh),
     }
     app.state.db_path = str(db_path)
+    app.state.mesh_slots = asyncio.Semaphore(2)
     _install_error_handlers(app)
-    app.add_middleware(BodyLimitMiddleware, limit=int(max_body))
+    app.add_middleware(
+        BodyLimitMiddleware,
+        limit=int(max_body),
+        path_limits={MESH_ROUTE: int(max_mesh) + MULTIPART_OVERHEAD},
+    )
     app.include_router(_api_router())
     if scene_mod is not None:
         app.include_router(scene_mod.router)

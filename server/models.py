@@ -19,6 +19,7 @@ from pydantic import (
     model_validator,
 )
 
+from planner.mesh import MeshReport
 from planner.plan import Plan
 from planner.scenario import (
     Finite,
@@ -74,6 +75,14 @@ ScenarioInput = Annotated[
 
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+class FromMeshResponse(BaseModel):
+    """A scenario made from an uploaded mesh (nothing is stored: plan it with POST
+    /api/plans and ``{"scenario": <this scenario>}``)."""
+
+    scenario: ScenarioSpec
+    report: MeshReport
 
 
 # ----------------------------------------------------------------------------- errors

@@ -50,6 +50,8 @@ from server.scene_worker import PlanWorker
 
 DEFAULT_SCENARIO = "square-prism-offset-high-friction"
 DEBOUNCE_S = 0.15
+MESH_FACES = 200_000
+"""Uploaded meshes with more triangles are drawn as their extruded profile."""
 FRAME_S = 1 / 30
 PLAYBACK_S = 3.0
 """A plan plays in about this long, whatever its number of steps."""
@@ -174,6 +176,7 @@ class LiveScene:
             "goal": list(spec.goal),
             "pushers": [{"name": p.name, "friction": p.friction} for p in spec.pushers],
         }
+        out["scenario"]["drawn"] = dict(self.objects.drawn)
         out["viser_port"] = self.viser_port
         out["clients"] = len(self.server.get_clients())
         return out
@@ -467,9 +470,34 @@ class LiveScene:
         if name in self.builtins:
             name = f"{name} (uploaded)"
         self.uploaded[name] = scenario
+        self.objects.meshes.pop(name, None)  # a document names no display mesh of ours
         self.gui.scenario.options = tuple(self.builtins + list(self.uploaded))
         self.gui.scenario.value = name
         self._on_load(name)
+
+    def _on_mesh_upload(self, uploaded) -> None:
+        """A scenario made from a mesh file (planner/mesh.py), drawn with the mesh itself."""
+        from planner.mesh import mesh_options, scenario_from_mesh
+
+        values = {"units": self.gui.mesh_units.value, "density": self.gui.mesh_density.value}
+        try:
+            made = scenario_from_mesh(uploaded.content, uploaded.name, mesh_options(values))
+        except ScenarioError as exc:
+            self._error("mesh refused:\n\n" + "\n".join(f"- `{f}`: {r}" for f, r in exc.errors))
+            return
+        name, r = made.scenario.name, made.report
+        self.uploaded[name] = made.scenario
+        if len(made.mesh.faces) <= MESH_FACES:
+            self.objects.meshes[name] = made.mesh
+        else:
+            self.objects.meshes.pop(name, None)
+        self.gui.scenario.options = tuple(self.builtins + list(self.uploaded))
+        self.gui.scenario.value = name
+        self._on_load(name)
+        lines = [f"mesh {r.source}: {r.faces} triangles, {r.mass * 1e3:.4g} g"]
+        if len(made.mesh.faces) > MESH_FACES:
+            lines.append(f"drawn as its profile: over {MESH_FACES} triangles to draw")
+        self.gui.errors.content = "\n\n".join(lines + [f"- {w}" for w in r.warnings])
 
     def _on_download(self, client) -> None:
         if client is not None:

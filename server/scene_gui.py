@@ -46,6 +46,18 @@ class SceneGui:
                 "Upload scenario JSON", icon=viser.Icon.UPLOAD, mime_type="application/json"
             )
             self.upload.on_upload(_user(post, "upload"))
+            self.mesh_upload = gui.add_upload_button(
+                "Upload mesh (STL/OBJ/PLY)",
+                icon=viser.Icon.UPLOAD,
+                mime_type=".stl,.obj,.ply",
+                hint="The part's mesh, grasped along its Y axis: the section through the "
+                "centre of mass becomes the profile; mass and inertia come from the mesh.",
+            )
+            self.mesh_upload.on_upload(_user(post, "mesh_upload"))
+            self.mesh_units = gui.add_dropdown("Mesh units", ("mm", "m"), initial_value="mm")
+            self.mesh_density = gui.add_number(
+                "Mesh density (kg/m³)", initial_value=1000.0, min=1.0, max=25_000.0, step=10.0
+            )
             self.download = gui.add_button("Download edited JSON", icon=viser.Icon.DOWNLOAD)
             self.download.on_click(lambda e: post("download", e.client))
             self.errors = gui.add_markdown("")

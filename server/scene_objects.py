@@ -238,6 +238,9 @@ class PhysicalScene:
         self.stick_handle = None
         self.trace_handle = None
         self.force_scale = 3e-3
+        self.meshes: dict[str, trimesh.Trimesh] = {}
+        """Display meshes of scenarios made from a mesh, by scenario name (object frame)."""
+        self.drawn = {"from": "profile", "faces": 0}
 
     # -- building
 
@@ -264,7 +267,11 @@ class PhysicalScene:
         t = spec.object.thickness
         profile = scenario.profile
         self._add_fingers(spec)
-        mesh = display_mesh(spec, profile)
+        mesh = self.meshes.get(spec.name)
+        self.drawn = {"from": "profile" if mesh is None else "mesh"}
+        if mesh is None:
+            mesh = display_mesh(spec, profile)
+        self.drawn["faces"] = len(mesh.faces)
         # Start pose outline and the object itself.
         self._keep(
             self.scene.add_line_segments(
