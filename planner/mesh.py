@@ -28,7 +28,6 @@ the scenario is validated by :func:`~planner.scenario.parse_scenario` like any o
 from __future__ import annotations
 
 import io
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -41,6 +40,8 @@ from shapely import geometry as sg
 from shapely import ops
 
 from planner.mechanics import geometry
+from planner.mechanics.grasp_hold import hold_wrench
+from planner.mechanics.limit_surface import patch_limit_surface
 from planner.scenario import (
     GRAVITY,
     Scenario,
@@ -425,16 +426,18 @@ def grasp_spot(
     return centre, radius, "at the centre of the profile's largest inscribed circle"
 
 
-def hold_grip(mass: float, gravity: float, mu: float, offset: float, radius: float) -> float:
-    """Grip force (N per finger) whose finger friction holds the weight HOLD_FACTOR times
-    over at rest, with the torque of gravity about a patch centred ``offset`` (m, along x)
-    from the centre of mass: a uniform disc of radius r resists a torque of (2/3) mu N r,
-    and force and torque share it on the elliptic limit surface."""
-    weight = mass * gravity
+def hold_grip(
+    mass: float, gravity: float, mu: float, center: np.ndarray, radius: float, poses: list
+) -> float:
+    """Grip force (N per finger) whose finger patch holds the object at rest HOLD_FACTOR
+    times over at each of ``poses`` (the start and the goal): weight and its torque about
+    the patch centre ``center`` (2,) on the patch's limit surface (planner/mechanics), whose
+    gauge is inversely proportional to the grip."""
     if mu <= 0:
         return MAX_GRIP
-    torque_arm = 2.0 * radius / 3.0
-    need = weight / (2.0 * mu) * math.hypot(1.0, offset / torque_arm)
+    per_newton = patch_limit_surface(radius, 1.0, mu)
+    wrench = hold_wrench(np.asarray(poses, float), np.zeros(2), center, mass * gravity)
+    need = float(np.max(per_newton.gauge(wrench)))  # the grip at which the hold is just met
     return float(min(max(round(HOLD_FACTOR * need, 1), 0.1), MAX_GRIP))
 
 
@@ -614,8 +617,6 @@ def scenario_document(
     """The scenario: grasp, grip, pushers and goal chosen on the section's profile."""
     props, profile = part.props, sec.profile
     center, radius, where = grasp_spot(profile, options, warnings)
-    mu = options.finger_friction
-    grip = options.grip_force or hold_grip(props.mass, GRAVITY, mu, float(center[0]), radius)
     pushers = propose_pushers(profile, sec.pushable, options.pusher_friction)
     if not pushers:
         raise _refuse(source, "pushers", "the profile has no straight edge to push on")
@@ -629,11 +630,15 @@ def scenario_document(
                 f"the patch has only {free * 1e3:.3g} mm of room along x: the goal is the start"
             )
             goal = [0.0, 0.0, 0.0]
+    mu = options.finger_friction
+    grip = options.grip_force or hold_grip(
+        props.mass, GRAVITY, mu, center, radius, [[0.0, 0.0, 0.0], goal]
+    )
     grip_rule = (
         "(given)"
         if options.grip_force
-        else f"so that finger friction holds {HOLD_FACTOR:g} times the load of gravity (weight "
-        "and its torque about the patch) at rest"
+        else f"so that the patch holds {HOLD_FACTOR:g} times the load of gravity (weight and its "
+        "torque about the patch, on the patch's limit surface) at rest at the start and the goal"
     )
     notes = {
         "source": f"{source}, {len(part.raw.faces)} triangles, units {options.units}",

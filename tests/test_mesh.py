@@ -276,3 +276,24 @@ def test_mesh_scenario_planned_and_verified_end_to_end(tmp_path, capsys):
     assert code == 0, out + err
     report = json.loads(out)
     assert report["verdict"] in ("passed", "marginal"), report
+
+
+@pytest.mark.parametrize("part", ["block", "t", "ell"])
+def test_chosen_grip_holds_the_part_at_start_and_goal(part):
+    """The grip is chosen so that the patch alone holds the part at rest at the start and
+    the goal with the hold factor to spare: the hold margin there is 1 - 1/4.5."""
+    from planner.mechanics.stable_push import StablePushModel
+
+    meshes = {
+        "block": trimesh.creation.box((0.08, 0.025, 0.04)),
+        "t": xz_prism(t_polygon(), 0.025),
+        "ell": xz_prism(
+            sg.Polygon(
+                [(0, 0), (0.06, 0), (0.06, 0.012), (0.012, 0.012), (0.012, 0.06), (0, 0.06)]
+            ),
+            0.02,
+        ),
+    }
+    scenario = made(meshes[part], "obj", density=1200.0).scenario
+    margins = StablePushModel(scenario).hold_margins(np.stack([scenario.start, scenario.goal]))
+    assert margins.min() == pytest.approx(1 - 1 / 4.5, abs=0.02), margins
