@@ -34,6 +34,7 @@ from planner.plan import Plan
 from planner.planning import default_bounds
 from planner.scenario import Scenario, ScenarioError, builtin_names, load_scenario, parse_scenario
 from server.scene_gui import SceneGui
+from server.scene_nodes import world_poses
 from server.scene_objects import (
     FRICTION_COLOR,
     GRAVITY_COLOR,
@@ -164,7 +165,9 @@ class LiveScene:
         """Queue an event for the writer thread (safe from any thread)."""
         self._events.put((kind, payload))
 
-    def state(self) -> dict[str, Any]:
+    def state(self, nodes: bool = False) -> dict[str, Any]:
+        """The scene's status and scenario; with ``nodes``, also the world pose of every
+        drawn node (what each open page must show, read on the writer thread)."""
         with self._lock:
             out = dict(self.status)
         spec = self.scenario.spec
@@ -177,9 +180,17 @@ class LiveScene:
             "pushers": [{"name": p.name, "friction": p.friction} for p in spec.pushers],
         }
         out["scenario"]["drawn"] = dict(self.objects.drawn)
+        out["playing"] = self._playing
         out["viser_port"] = self.viser_port
         out["clients"] = len(self.server.get_clients())
+        if nodes:
+            out["nodes"] = self.node_poses()
         return out
+
+    def node_poses(self, timeout: float = 10.0) -> dict[str, dict]:
+        reply: queue.Queue = queue.Queue(maxsize=1)
+        self.post("snapshot", reply)
+        return reply.get(timeout=timeout)
 
     def scenario_json(self) -> str:
         return self.scenario.to_json()
@@ -222,6 +233,9 @@ class LiveScene:
                 traceback.print_exc()
                 self._playing = False
                 self._error(f"{type(exc).__name__}: {exc}")
+
+    def _on_snapshot(self, reply: queue.Queue) -> None:
+        reply.put(world_poses([self.objects.nodes, self.tree.nodes, self.wrench.nodes]))
 
     def _handle(self, kind: str, payload) -> None:
         handler = getattr(self, f"_on_{kind}")
@@ -756,15 +770,16 @@ def scene_page(request: Request):
 
 
 @router.get("/scene/state", tags=["scene"], summary="State of the live scene")
-def scene_state(request: Request):
+def scene_state(request: Request, nodes: bool = False):
     """The live scene's current scenario and the state of its latest plan (``job``,
     ``state`` idle/planning/finished/stopped/error, ``found``, ``planning_time_s``,
     ``nodes``, ``switch_overs``, ``best_cost``, ``latency_s`` from the last edit to the
-    re-planned scene)."""
+    re-planned scene). ``?nodes=true`` adds ``nodes``: the world pose (``position``,
+    ``wxyz``) and ``shown`` of every drawn scene node, which every open page must match."""
     scene = _scene(request)
     if scene is None:
         return JSONResponse({"detail": "the scene is not running"}, 503)
-    return scene.state()
+    return scene.state(nodes=nodes)
 
 
 @router.get("/scene/scenario.json", tags=["scene"], summary="The scene's edited scenario")

@@ -17,6 +17,7 @@ import viser
 
 from planner.mechanics import geometry
 from planner.scenario import Scenario, ScenarioSpec
+from server.scene_nodes import NodeSet
 
 # One colour per pusher index (RGB 0-255), cycled.
 PALETTE = np.array(
@@ -225,18 +226,19 @@ def place_on_boundary(profile: np.ndarray, s: float, length: float) -> dict:
 
 
 class PhysicalScene:
-    """Scene nodes for the gripper, the object and its pushers, start, goal and forces."""
+    """Scene nodes for the gripper, the object and its pushers, start, goal and forces.
+
+    Every node goes through one :class:`~server.scene_nodes.NodeSet`: a rebuild adds over
+    the same names (viser then re-sends each full pose to open pages) and hides what the
+    new scenario does not use, so pages open during the edit and pages opened after it
+    draw the same thing."""
 
     def __init__(self, server: viser.ViserServer):
         self.server = server
-        self.scene = server.scene
-        self.handles: list = []
+        self.nodes = NodeSet(server)
         self.object_frame = None
         self.pusher_nodes: list[list] = []
         self.goal_controls = None
-        self.force_handle = None
-        self.stick_handle = None
-        self.trace_handle = None
         self.force_scale = 3e-3
         self.meshes: dict[str, trimesh.Trimesh] = {}
         """Display meshes of scenarios made from a mesh, by scenario name (object frame)."""
@@ -244,25 +246,10 @@ class PhysicalScene:
 
     # -- building
 
-    def clear(self) -> None:
-        for h in reversed(self.handles):  # children before their parents
-            h.remove()
-        self.handles.clear()
-        self.pusher_nodes = []
-        self.force_handle = self.stick_handle = self.trace_handle = None
-
-    def _drop(self, handle) -> None:
-        # handles compare by value (numpy fields): find this one by identity
-        handle.remove()
-        self.handles = [h for h in self.handles if h is not handle]
-
-    def _keep(self, handle):
-        self.handles.append(handle)
-        return handle
-
     def build(self, scenario: Scenario) -> None:
-        """(Re)create every node for a scenario; keeps the goal gizmo if it exists."""
-        self.clear()
+        """(Re)create every node for a scenario; keeps the goal gizmo."""
+        self.nodes.touched = set()
+        self.pusher_nodes = []
         spec = scenario.spec
         t = spec.object.thickness
         profile = scenario.profile
@@ -273,58 +260,55 @@ class PhysicalScene:
             mesh = display_mesh(spec, profile)
         self.drawn["faces"] = len(mesh.faces)
         # Start pose outline and the object itself.
-        self._keep(
-            self.scene.add_line_segments(
-                "/start",
-                outline_segments(profile, -t / 2 - 1e-3),
-                (110, 110, 110),
-                thickness=1.5,
-                thickness_units="screen",
-                position=xyz(scenario.start[:2])[0],
-                wxyz=wxyz(scenario.start[2]),
-            )
+        self.nodes.add(
+            "line_segments",
+            "/start",
+            outline_segments(profile, -t / 2 - 1e-3),
+            (110, 110, 110),
+            thickness=1.5,
+            thickness_units="screen",
+            position=xyz(scenario.start[:2])[0],
+            wxyz=wxyz(scenario.start[2]),
         )
-        self.object_frame = self._keep(
-            self.scene.add_frame(
-                "/object",
-                show_axes=False,
-                position=xyz(scenario.start[:2])[0],
-                wxyz=wxyz(scenario.start[2]),
-            )
+        self.object_frame = self.nodes.add(
+            "frame",
+            "/object",
+            show_axes=False,
+            position=xyz(scenario.start[:2])[0],
+            wxyz=wxyz(scenario.start[2]),
         )
-        self._keep(
-            self.scene.add_mesh_simple(
-                "/object/body",
-                mesh.vertices,
-                mesh.faces,
-                color=OBJECT_COLOR,
-                flat_shading=True,
-            )
+        self.nodes.add(
+            "mesh_simple",
+            "/object/body",
+            mesh.vertices,
+            mesh.faces,
+            color=OBJECT_COLOR,
+            flat_shading=True,
         )
-        self._keep(
-            self.scene.add_line_segments(
-                "/object/edges",
-                np.concatenate(
-                    [outline_segments(profile, -t / 2 - 2e-4), outline_segments(profile, t / 2)]
-                ),
-                (40, 40, 50),
-                thickness=2.0,
-                thickness_units="screen",
-            )
+        self.nodes.add(
+            "line_segments",
+            "/object/edges",
+            np.concatenate(
+                [outline_segments(profile, -t / 2 - 2e-4), outline_segments(profile, t / 2)]
+            ),
+            (40, 40, 50),
+            thickness=2.0,
+            thickness_units="screen",
         )
-        self._keep(
-            self.scene.add_icosphere(
-                "/object/com",
-                radius=1.2e-3,
-                color=(20, 20, 20),
-                position=xyz(scenario.com, -t / 2 - 1.5e-3)[0],
-            )
+        self.nodes.add(
+            "icosphere",
+            "/object/com",
+            radius=1.2e-3,
+            color=(20, 20, 20),
+            position=xyz(scenario.com, -t / 2 - 1.5e-3)[0],
         )
         self._add_pushers(scenario)
         self._add_goal(scenario, mesh, profile, t)
         weight = scenario.mass * spec.gravity
         ref = weight + 2 * spec.fingers.friction * spec.fingers.grip_force
         self.force_scale = 0.035 / max(ref, 1e-6)
+        # what the previous scenario had and this one has not (pushers, a trace, forces)
+        self.nodes.retire_all(keep=self.nodes.touched)
 
     def _add_fingers(self, spec: ScenarioSpec) -> None:
         f = spec.fingers
@@ -334,30 +318,28 @@ class PhysicalScene:
         body_h = 0.07
         for side, sign in (("near", -1.0), ("far", 1.0)):
             y_pad = sign * (t / 2 + pad / 2)
-            self._keep(
-                self.scene.add_cylinder(
-                    f"/gripper/{side}/pad",
-                    radius=f.radius,
-                    height=pad,
-                    color=PAD_COLOR,
-                    opacity=0.55 if side == "near" else 1.0,
-                    # viser cylinders run along their local Z; turn Z onto Y.
-                    wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0),
-                    position=(f.center[0], y_pad, f.center[1]),
-                )
+            self.nodes.add(
+                "cylinder",
+                f"/gripper/{side}/pad",
+                radius=f.radius,
+                height=pad,
+                color=PAD_COLOR,
+                opacity=0.55 if side == "near" else 1.0,
+                # viser cylinders run along their local Z; turn Z onto Y.
+                wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0),
+                position=(f.center[0], y_pad, f.center[1]),
             )
-            self._keep(
-                self.scene.add_box(
-                    f"/gripper/{side}/finger",
-                    color=FINGER_COLOR,
-                    dimensions=(body_w, 6e-3, body_h),
-                    opacity=0.2 if side == "near" else 0.6,
-                    position=(
-                        f.center[0],
-                        sign * (t / 2 + pad + 3e-3),
-                        f.center[1] + body_h / 2 - 8e-3,
-                    ),
-                )
+            self.nodes.add(
+                "box",
+                f"/gripper/{side}/finger",
+                color=FINGER_COLOR,
+                dimensions=(body_w, 6e-3, body_h),
+                opacity=0.2 if side == "near" else 0.6,
+                position=(
+                    f.center[0],
+                    sign * (t / 2 + pad + 3e-3),
+                    f.center[1] + body_h / 2 - 8e-3,
+                ),
             )
 
     def _add_pushers(self, scenario: Scenario) -> None:
@@ -368,7 +350,8 @@ class PhysicalScene:
             width = max(p.length, 3e-3)
             centre = p.center - p.normal * (depth / 2 + 2e-4)
             phi = math.atan2(-p.tangent[1], p.tangent[0])
-            body = self.scene.add_box(
+            body = self.nodes.add(
+                "box",
                 f"/object/pushers/{i}/body",
                 color=color,
                 dimensions=(width, 0.8 * t, depth),
@@ -380,7 +363,8 @@ class PhysicalScene:
             # Normals: short arrows from outside into the object at each contact point.
             start = p.points - p.normal * 7e-3
             arrows = np.stack([xyz(start, -t / 2 - 1e-3), xyz(p.points, -t / 2 - 1e-3)], axis=1)
-            normals = self.scene.add_arrows(
+            normals = self.nodes.add(
+                "arrows",
                 f"/object/pushers/{i}/normals",
                 arrows,
                 color,
@@ -388,7 +372,8 @@ class PhysicalScene:
                 head_radius=9e-4,
                 head_length=1.8e-3,
             )
-            contact = self.scene.add_line_segments(
+            contact = self.nodes.add(
+                "line_segments",
                 f"/object/pushers/{i}/contact",
                 np.stack(
                     [xyz(p.points[:1], -t / 2 - 1e-3), xyz(p.points[-1:], -t / 2 - 1e-3)], axis=1
@@ -399,19 +384,20 @@ class PhysicalScene:
                 thickness=4.0,
                 thickness_units="screen",
             )
-            label = self.scene.add_label(
+            label = self.nodes.add(
+                "label",
                 f"/object/pushers/{i}/label",
                 p.name,
                 position=xyz(p.center - p.normal * 1.2e-2, -t / 2)[0],
                 font_screen_scale=0.7,
             )
-            self.handles += [body, normals, contact, label]
             self.pusher_nodes.append([body, normals, contact, label])
 
     def _add_goal(self, scenario: Scenario, mesh, profile, t) -> None:
         goal = scenario.goal
         if self.goal_controls is None:
-            self.goal_controls = self.scene.add_transform_controls(
+            self.goal_controls = self.nodes.add(
+                "transform_controls",
                 "/goal",
                 scale=0.03,
                 line_width=2.5,
@@ -421,26 +407,25 @@ class PhysicalScene:
                 wxyz=wxyz(goal[2]),
             )
         else:
+            self.nodes.touched.add("/goal")
             self.set_goal(goal)
-        self._keep(
-            self.scene.add_mesh_simple(
-                "/goal/ghost",
-                mesh.vertices,
-                mesh.faces,
-                color=GOAL_COLOR,
-                opacity=0.25,
-                cast_shadow=False,
-                receive_shadow=False,
-            )
+        self.nodes.add(
+            "mesh_simple",
+            "/goal/ghost",
+            mesh.vertices,
+            mesh.faces,
+            color=GOAL_COLOR,
+            opacity=0.25,
+            cast_shadow=False,
+            receive_shadow=False,
         )
-        self._keep(
-            self.scene.add_line_segments(
-                "/goal/edges",
-                outline_segments(profile, -t / 2 - 1e-3),
-                GOAL_COLOR,
-                thickness=2.0,
-                thickness_units="screen",
-            )
+        self.nodes.add(
+            "line_segments",
+            "/goal/edges",
+            outline_segments(profile, -t / 2 - 1e-3),
+            GOAL_COLOR,
+            thickness=2.0,
+            thickness_units="screen",
         )
 
     # -- updating
@@ -466,48 +451,40 @@ class PhysicalScene:
 
     def show_trace(self, scenario: Scenario, poses: np.ndarray, labels: np.ndarray) -> None:
         """The path of the centre of mass along the plan, coloured by pusher."""
-        if self.trace_handle is not None:
-            self._drop(self.trace_handle)
-            self.trace_handle = None
         if len(poses) < 2:
+            self.nodes.retire("/trace")
             return
         com = np.stack([geometry.to_gripper(q, scenario.com[None])[0] for q in poses])
         y = -scenario.spec.object.thickness / 2 - 3e-3
         pts = np.stack([xyz(com[:-1], y), xyz(com[1:], y)], axis=1)
         colors = np.repeat(PALETTE[labels % len(PALETTE)][:, None, :], 2, axis=1)
-        self.trace_handle = self._keep(
-            self.scene.add_line_segments(
-                "/trace", pts, colors, thickness=3.0, thickness_units="screen"
-            )
+        self.nodes.add(
+            "line_segments", "/trace", pts, colors, thickness=3.0, thickness_units="screen"
         )
 
     def show_forces(self, scenario: Scenario, forces: np.ndarray, colors, sticking) -> None:
         """Arrows (F, 2, 3) in the gripper frame; sticking finger points (S, 2)."""
-        if self.force_handle is not None:
-            self._drop(self.force_handle)
-            self.force_handle = None
-        if self.stick_handle is not None:
-            self._drop(self.stick_handle)
-            self.stick_handle = None
-        if len(forces):
-            self.force_handle = self._keep(
-                self.scene.add_arrows(
-                    "/forces/arrows",
-                    forces,
-                    np.asarray(colors, dtype=np.uint8),
-                    shaft_radius=6e-4,
-                    head_radius=1.8e-3,
-                    head_length=3.5e-3,
-                )
+        if not len(forces):
+            self.nodes.retire("/forces/arrows")
+        else:
+            self.nodes.add(
+                "arrows",
+                "/forces/arrows",
+                forces,
+                np.asarray(colors, dtype=np.uint8),
+                shaft_radius=6e-4,
+                head_radius=1.8e-3,
+                head_length=3.5e-3,
             )
-        if len(sticking):
+        if not len(sticking):
+            self.nodes.retire("/forces/sticking")
+        else:
             y = -scenario.spec.object.thickness / 2 - 4e-3
-            self.stick_handle = self._keep(
-                self.scene.add_point_cloud(
-                    "/forces/sticking",
-                    xyz(np.asarray(sticking), y),
-                    STICK_COLOR,
-                    point_size=1.6e-3,
-                    point_shape="circle",
-                )
+            self.nodes.add(
+                "point_cloud",
+                "/forces/sticking",
+                xyz(np.asarray(sticking), y),
+                STICK_COLOR,
+                point_size=1.6e-3,
+                point_shape="circle",
             )

@@ -12,6 +12,7 @@ import numpy as np
 import viser
 from scipy.spatial import ConvexHull, QhullError
 
+from server.scene_nodes import NodeSet
 from server.scene_objects import GOAL_COLOR, PALETTE, pusher_color
 
 CHUNK = 2000
@@ -39,6 +40,7 @@ class TreeView:
 
     def __init__(self, server: viser.ViserServer, origin: np.ndarray = CSPACE_ORIGIN):
         self.scene = server.scene
+        self.nodes = NodeSet(server)
         self.origin = origin
         self.rho = 0.03
         self.center = np.zeros(3)
@@ -48,16 +50,13 @@ class TreeView:
         self.open_points = None
         self.seg = np.zeros((0, 2, 3), dtype=np.float32)
         self.col = np.zeros((0, 2, 3), dtype=np.uint8)
-        self.static: list = []
-        self.path_handle = None
-        self.marker = None
         self.count = 0
         # Turned about Z so that the rho*theta axis recedes to the right, not straight away.
-        self.frame = self.scene.add_frame(
-            "/cspace", show_axes=False, position=origin, wxyz=_about_z(-0.6)
+        self.frame = self.nodes.add(
+            "frame", "/cspace", show_axes=False, position=origin, wxyz=_about_z(-0.6)
         )
-        self.title = self.scene.add_label(
-            "/cspace/title", "C-space (x, z, ρθ)", position=(0.0, 0.0, 0.065)
+        self.title = self.nodes.add(
+            "label", "/cspace/title", "C-space (x, z, ρθ)", position=(0.0, 0.0, 0.065)
         )
 
     def to_view(self, q: np.ndarray) -> np.ndarray:
@@ -72,9 +71,7 @@ class TreeView:
         The box frames the start-goal region (padded, within the workspace ``low``/``high``)
         rather than the whole workspace: that is where the tree grows."""
         self.clear()
-        for h in self.static:
-            h.remove()
-        self.static = []
+        self.nodes.touched = set()
         self.rho = rho
 
         def metric(q) -> np.ndarray:
@@ -87,67 +84,61 @@ class TreeView:
         self.center = 0.5 * (lo + hi)
         self.scale = 0.09 / float(np.max(hi - lo))
         box_lo, box_hi = (lo - self.center) * self.scale, (hi - self.center) * self.scale
-        add = self.scene
-        self.static.append(
-            add.add_line_segments(
-                "/cspace/bounds",
-                _box_edges(box_lo, box_hi),
-                (170, 170, 180),
-                thickness=1.0,
-                thickness_units="screen",
-            )
+        add = self.nodes.add
+        add(
+            "line_segments",
+            "/cspace/bounds",
+            _box_edges(box_lo, box_hi),
+            (170, 170, 180),
+            thickness=1.0,
+            thickness_units="screen",
         )
         s, g = self.to_view(np.asarray(start)), self.to_view(np.asarray(goal))
-        self.static.append(
-            add.add_icosphere("/cspace/start", radius=2e-3, color=(40, 40, 40), position=s)
-        )
-        self.static.append(
-            add.add_icosphere("/cspace/goal", radius=2.5e-3, color=GOAL_COLOR, position=g)
-        )
-        self.static.append(
-            add.add_label("/cspace/goal_label", "goal", position=g + np.array([0, 0, 6e-3]))
-        )
+        add("icosphere", "/cspace/start", radius=2e-3, color=(40, 40, 40), position=s)
+        add("icosphere", "/cspace/goal", radius=2.5e-3, color=GOAL_COLOR, position=g)
+        add("label", "/cspace/goal_label", "goal", position=g + np.array([0, 0, 6e-3]))
         for name, pos in (
             ("x", (box_hi[0] + 6e-3, box_lo[1], box_lo[2])),
             ("ρθ", (box_lo[0], box_hi[1] + 6e-3, box_lo[2])),
             ("z", (box_lo[0], box_lo[1], box_hi[2] + 6e-3)),
         ):
-            self.static.append(
-                add.add_label(f"/cspace/axis_{name}", name, position=pos, font_screen_scale=0.8)
-            )
+            add("label", f"/cspace/axis_{name}", name, position=pos, font_screen_scale=0.8)
         self.title.position = (0.0, 0.0, float(box_hi[2]) + 0.015)
         for i, name in enumerate(labels):
-            self.static.append(
-                add.add_icosphere(
-                    f"/cspace/legend_{i}",
-                    radius=1.5e-3,
-                    color=pusher_color(i),
-                    position=(
-                        float(box_lo[0]) + i * 0.02,
-                        float(box_lo[1]),
-                        float(box_lo[2]) - 0.02,
-                    ),
-                )
+            add(
+                "icosphere",
+                f"/cspace/legend_{i}",
+                radius=1.5e-3,
+                color=pusher_color(i),
+                position=(
+                    float(box_lo[0]) + i * 0.02,
+                    float(box_lo[1]),
+                    float(box_lo[2]) - 0.02,
+                ),
             )
-            self.static.append(
-                add.add_label(
-                    f"/cspace/legend_{i}_name",
-                    name,
-                    position=(
-                        float(box_lo[0]) + i * 0.02 + 3e-3,
-                        float(box_lo[1]),
-                        float(box_lo[2]) - 0.02,
-                    ),
-                    font_screen_scale=0.6,
-                )
+            add(
+                "label",
+                f"/cspace/legend_{i}_name",
+                name,
+                position=(
+                    float(box_lo[0]) + i * 0.02 + 3e-3,
+                    float(box_lo[1]),
+                    float(box_lo[2]) - 0.02,
+                ),
+                font_screen_scale=0.6,
             )
+        self.nodes.retire_all("/cspace/", keep=self.nodes.touched | {"/cspace/title"})
 
     def clear(self) -> None:
-        for h in [*self.closed, self.open_line, self.open_points, self.path_handle, self.marker]:
+        # Tree chunks stay at the identity pose under /cspace: removing them is safe
+        # (see scene_nodes), and keeps their data out of what late joiners replay.
+        for h in [*self.closed, self.open_line, self.open_points]:
             if h is not None:
                 h.remove()
+        self.nodes.retire("/cspace/path")
+        self.nodes.retire("/cspace/current")
         self.closed = []
-        self.open_line = self.open_points = self.path_handle = self.marker = None
+        self.open_line = self.open_points = None
         self.seg = np.zeros((0, 2, 3), dtype=np.float32)
         self.col = np.zeros((0, 2, 3), dtype=np.uint8)
         self.count = 0
@@ -195,14 +186,13 @@ class TreeView:
             self.open_points.colors = self.col[:, 1]
 
     def show_path(self, poses: np.ndarray, labels: np.ndarray) -> None:
-        if self.path_handle is not None:
-            self.path_handle.remove()
-            self.path_handle = None
         if len(poses) < 2:
+            self.nodes.retire("/cspace/path")
             return
         p = self.to_view(poses)
         colors = np.repeat(PALETTE[labels % len(PALETTE)][:, None, :], 2, axis=1)
-        self.path_handle = self.scene.add_line_segments(
+        self.nodes.add(
+            "line_segments",
             "/cspace/path",
             np.stack([p[:-1], p[1:]], axis=1),
             colors,
@@ -212,12 +202,13 @@ class TreeView:
 
     def show_marker(self, q) -> None:
         pos = self.to_view(np.asarray(q))
-        if self.marker is None:
-            self.marker = self.scene.add_icosphere(
-                "/cspace/current", radius=2.2e-3, color=(250, 20, 160), position=pos
+        marker = self.nodes.get("/cspace/current")
+        if marker is None:
+            self.nodes.add(
+                "icosphere", "/cspace/current", radius=2.2e-3, color=(250, 20, 160), position=pos
             )
         else:
-            self.marker.position = pos
+            marker.position = pos
 
 
 class WrenchView:
@@ -225,9 +216,9 @@ class WrenchView:
 
     def __init__(self, server: viser.ViserServer, origin: np.ndarray = WRENCH_ORIGIN):
         self.scene = server.scene
+        self.nodes = NodeSet(server)
         self.origin = origin
-        self.frame = self.scene.add_frame("/wrench", show_axes=False, position=origin)
-        self.handles: list = []
+        self.frame = self.nodes.add("frame", "/wrench", show_axes=False, position=origin)
         self.scale = 1.0
         axes = np.array(
             [
@@ -236,19 +227,25 @@ class WrenchView:
                 [[0, 0, -0.03], [0, 0, 0.03]],
             ]
         )
-        self.scene.add_line_segments(
-            "/wrench/axes", axes, (150, 150, 160), thickness=1.0, thickness_units="screen"
+        self.nodes.add(
+            "line_segments",
+            "/wrench/axes",
+            axes,
+            (150, 150, 160),
+            thickness=1.0,
+            thickness_units="screen",
         )
-        self.title = self.scene.add_label(
-            "/wrench/title", "wrench space (fx, fz, τy/ρ)", position=(0.0, 0.0, 0.065)
+        self.title = self.nodes.add(
+            "label", "/wrench/title", "wrench space (fx, fz, τy/ρ)", position=(0.0, 0.0, 0.065)
         )
         for name, pos in (("fx", (0.034, 0, 0)), ("τy/ρ", (0, 0.034, 0)), ("fz", (0, 0, 0.034))):
-            self.scene.add_label(f"/wrench/axis_{name}", name, position=pos, font_screen_scale=0.8)
+            self.nodes.add(
+                "label", f"/wrench/axis_{name}", name, position=pos, font_screen_scale=0.8
+            )
+        self.fixed = set(self.nodes.handles)
 
     def clear(self) -> None:
-        for h in self.handles:
-            h.remove()
-        self.handles = []
+        self.nodes.retire_all("/wrench/", keep=self.fixed)
 
     @staticmethod
     def _v(w: np.ndarray) -> np.ndarray:
@@ -267,7 +264,6 @@ class WrenchView:
         """Draw cone ``rays`` (r, 3) of pusher ``index``, the ``required`` pusher wrench
         (-motion wrench, scaled) and the ``witness`` the pusher can give (None: unstable).
         ``scale`` is m per N for the arrows."""
-        self.clear()
         color = pusher_color(index)
         tips = self._v(rays) * WRENCH_SIZE
         verts = np.concatenate([np.zeros((1, 3)), tips])
@@ -275,26 +271,24 @@ class WrenchView:
             faces = ConvexHull(verts).simplices
         except (QhullError, ValueError):  # a point pusher's cone is a flat wedge
             faces = np.array([[0, i, i + 1] for i in range(1, len(verts) - 1)])
-        self.handles.append(
-            self.scene.add_mesh_simple(
-                "/wrench/cone",
-                verts.astype(np.float32),
-                faces.astype(np.uint32),
-                color=color,
-                opacity=0.35,
-                side="double",
-                cast_shadow=False,
-                receive_shadow=False,
-            )
+        self.nodes.add(
+            "mesh_simple",
+            "/wrench/cone",
+            verts.astype(np.float32),
+            faces.astype(np.uint32),
+            color=color,
+            opacity=0.35,
+            side="double",
+            cast_shadow=False,
+            receive_shadow=False,
         )
-        self.handles.append(
-            self.scene.add_line_segments(
-                "/wrench/rays",
-                np.stack([np.zeros_like(tips), tips], axis=1),
-                color,
-                thickness=1.5,
-                thickness_units="screen",
-            )
+        self.nodes.add(
+            "line_segments",
+            "/wrench/rays",
+            np.stack([np.zeros_like(tips), tips], axis=1),
+            color,
+            thickness=1.5,
+            thickness_units="screen",
         )
         req = self._v(required) * scale
         arrows = [[np.zeros(3), req]]
@@ -305,21 +299,19 @@ class WrenchView:
                 # required = pusher wrench + what the sticking finger points give
                 arrows += [[np.zeros(3), wit], [wit, req]]
                 colors += [color, (255, 200, 0)]
-        self.handles.append(
-            self.scene.add_arrows(
-                "/wrench/arrows",
-                np.asarray(arrows, dtype=np.float32),
-                np.asarray(colors, dtype=np.uint8),
-                shaft_radius=6e-4,
-                head_radius=1.8e-3,
-                head_length=4e-3,
-            )
+        self.nodes.add(
+            "arrows",
+            "/wrench/arrows",
+            np.asarray(arrows, dtype=np.float32),
+            np.asarray(colors, dtype=np.uint8),
+            shaft_radius=6e-4,
+            head_radius=1.8e-3,
+            head_length=4e-3,
         )
-        self.handles.append(
-            self.scene.add_label(
-                "/wrench/verdict",
-                "stable ✓" if stable else "not stable ✗",
-                position=req + np.array([0, 0, 5e-3]),
-                font_screen_scale=0.8,
-            )
+        self.nodes.add(
+            "label",
+            "/wrench/verdict",
+            "stable ✓" if stable else "not stable ✗",
+            position=req + np.array([0, 0, 5e-3]),
+            font_screen_scale=0.8,
         )

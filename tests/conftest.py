@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -231,6 +232,51 @@ CHROMIUM_FLAGS = (
     "--enable-unsafe-swiftshader",
 )
 """Headless Debian chromium as root on a machine with no network but loopback."""
+
+
+# ----------------------------------------------------------------------------- browser
+
+
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def _unavailable(reason: str):
+    if _in_ci():
+        pytest.fail(f"browser test cannot run in CI: {reason}")
+    pytest.skip(reason)
+
+
+def chromium_path() -> str:
+    """Debian's chromium (``PREPUSH_CHROMIUM`` overrides); never a downloaded browser."""
+    for candidate in (
+        os.environ.get("PREPUSH_CHROMIUM"),
+        shutil.which("chromium"),
+        "/usr/bin/chromium",
+    ):
+        if candidate and Path(candidate).exists():
+            return candidate
+    _unavailable("no chromium found (apt-get install chromium, or set PREPUSH_CHROMIUM)")
+    raise AssertionError("unreachable")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    executable = chromium_path()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _unavailable("playwright for Python is not installed")
+    with sync_playwright() as p:
+        try:
+            b = p.chromium.launch(
+                executable_path=executable, headless=True, args=list(CHROMIUM_FLAGS)
+            )
+        except Exception as exc:  # the browser is there but does not start
+            _unavailable(f"chromium at {executable} did not start: {exc}")
+        yield b
+        b.close()
+
 
 CHECK_ARGS = ("--pose", "0", "0", "0", "--motion", "0.001", "0", "0")
 """``prepush check`` arguments for a 1 mm push along +x from the start pose."""

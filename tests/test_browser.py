@@ -10,61 +10,18 @@ Without a browser the test skips, except in CI (``CI=true``) where it fails.
 
 from __future__ import annotations
 
-import os
 import re
-import shutil
 import time
 from pathlib import Path
 
 import httpx
 import pytest
-from conftest import CHROMIUM_FLAGS, serve_process
+from conftest import serve_process
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
 
 SCENARIO = "square-prism-offset-high-friction"
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-
-
-def _in_ci() -> bool:
-    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
-
-
-def _unavailable(reason: str):
-    if _in_ci():
-        pytest.fail(f"browser test cannot run in CI: {reason}")
-    pytest.skip(reason)
-
-
-def chromium_path() -> str:
-    """Debian's chromium (``PREPUSH_CHROMIUM`` overrides); never a downloaded browser."""
-    for candidate in (
-        os.environ.get("PREPUSH_CHROMIUM"),
-        shutil.which("chromium"),
-        "/usr/bin/chromium",
-    ):
-        if candidate and Path(candidate).exists():
-            return candidate
-    _unavailable("no chromium found (apt-get install chromium, or set PREPUSH_CHROMIUM)")
-    raise AssertionError("unreachable")
-
-
-@pytest.fixture(scope="module")
-def browser():
-    executable = chromium_path()
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        _unavailable("playwright for Python is not installed")
-    with sync_playwright() as p:
-        try:
-            b = p.chromium.launch(
-                executable_path=executable, headless=True, args=list(CHROMIUM_FLAGS)
-            )
-        except Exception as exc:  # the browser is there but does not start
-            _unavailable(f"chromium at {executable} did not start: {exc}")
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from conftest import serve_process
 from mesh_support import stl
-from test_browser import ARTIFACTS, _state, browser  # noqa: F401 (the fixture)
+from test_browser import ARTIFACTS, _state  # the browser fixture is in conftest
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
 
@@ -25,7 +25,7 @@ def scene_server(tmp_path_factory):
     server.stop()
 
 
-def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server, tmp_path):  # noqa: F811
+def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server, tmp_path):
     part = tmp_path / "block.stl"
     part.write_bytes(stl(trimesh.creation.box((80.0, 25.0, 40.0))))  # mm, the GUI's default
     page = browser.new_page(viewport={"width": 1280, "height": 800})

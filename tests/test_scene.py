@@ -119,7 +119,7 @@ def test_stop_and_playback(scene):
     scene.post("step", 1)
     time.sleep(0.3)
     assert "step 1 /" in scene.gui.step_info.content
-    assert scene.wrench.handles  # the cone and wrenches of step 1 are drawn
+    assert "/wrench/cone" in scene.wrench.nodes.live()  # step 1's cone and wrenches
     scene.post("stop")  # nothing running: the finished state stays
     time.sleep(0.2)
     assert scene.state()["state"] == "finished"
