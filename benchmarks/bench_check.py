@@ -6,8 +6,9 @@ the left, right and bottom sides, five points per segment, 19 finger points):
 
 - ``single sliding``: one ``feasible_pushers(q, dq)`` call for a horizontal side push
   (every finger point slides);
-- ``single sticking``: one call for a pure rotation about the finger centre (the centre
-  point sticks, paper Fig. 6/7);
+- ``single sticking``: one call for a pure rotation about the finger centre (with the
+  ``points`` patch model the centre point sticks, paper Fig. 6/7; the continuous models
+  slide everywhere, so for them this is just another sliding check);
 - ``batch sliding``: one call with 1000 random all-sliding motions, time per motion;
 - ``check sliding`` / ``check sticking``: the full answer ``check(q, dq)`` with per-pusher
   friction margins, for the two single motions.
@@ -15,7 +16,9 @@ the left, right and bottom sides, five points per segment, 19 finger points):
 Each case is timed in several rounds of many calls with ``time.perf_counter``; the table
 gives the median per-check time over rounds (and the best round). Run::
 
-    .venv/bin/python benchmarks/bench_check.py [--rounds 7] [--json FILE]
+    .venv/bin/python benchmarks/bench_check.py [--rounds 7] [--json FILE] [--model M]
+
+``--model disc|ellipsoid|points`` (and ``--rings K``) override the scenario's patch model.
 
 To compare with another version of the mechanics, put its ``planner`` package first on
 ``PYTHONPATH``; the table header prints the module actually timed.
@@ -77,7 +80,7 @@ def cases(model: StablePushModel, batch: int) -> dict[str, tuple[Callable[[], ob
     n_stick = int(model.motion_wrench(qs, dqs).sticking.any(axis=1).sum())
     if n_stick:
         raise RuntimeError(f"the batch should be all sliding, {n_stick} motions stick")
-    if model.motion_wrench(q, pivot).sticking.sum() == 0:
+    if not getattr(model, "continuous", False) and not model.motion_wrench(q, pivot).sticking.any():
         raise RuntimeError("the pivot should make the centre point stick")
     return {
         "single sliding": (lambda: model.feasible_pushers(q, slide), 5000, 1),
@@ -95,11 +98,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=1000)
     parser.add_argument("--scale", type=float, default=1.0, help="multiply calls per round")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--model", choices=["disc", "ellipsoid", "points"])
+    parser.add_argument("--rings", type=int)
     args = parser.parse_args(argv)
 
-    model = StablePushModel(load_scenario(args.scenario))
+    scenario = load_scenario(args.scenario)
+    fingers = {k: v for k, v in (("model", args.model), ("rings", args.rings)) if v is not None}
+    if fingers:
+        scenario = scenario.with_changes(fingers=fingers)
+    model = StablePushModel(scenario)
     results = {}
-    print(f"# {stable_push.__file__}  scenario {args.scenario}")
+    patch = getattr(scenario.spec.fingers, "model", "points")
+    print(
+        f"# {stable_push.__file__}  scenario {args.scenario}  patch {patch}, "
+        f"{len(model.fingers.points)} points"
+    )
     print(f"{'case':<18}{'median µs':>12}{'best µs':>10}{'target µs':>11}  ok")
     for name, (fn, calls, per_call) in cases(model, args.batch).items():
         times = time_case(fn, max(1, int(calls * args.scale)), per_call, args.rounds)

@@ -16,7 +16,7 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from planner.mechanics.stable_push import StablePushModel
-from planner.plan import Plan, recheck
+from planner.plan import Plan, patch_clearance, recheck, rest_checks
 from planner.planning import plan_regrasp
 from planner.scenario import Scenario, load_scenario
 
@@ -84,6 +84,11 @@ def run_trial(scenario: Scenario, model: StablePushModel, seed: int) -> tuple[Tr
     plan = plan_regrasp(scenario, model=model, seed=seed)
     steps = recheck(plan) if plan.found else []
     ok = plan.found and all(s.stable and s.grasp_kept for s in steps)
+    # Where a pusher may leave, the grasp alone holds; the patch keeps its clearance.
+    p = scenario.spec.planner
+    if ok and p.hold_margin is not None:
+        ok = all(r.hold_margin >= p.hold_margin for r in rest_checks(plan))
+    ok = ok and patch_clearance(plan) >= p.grasp_clearance - 1e-12
     trial = Trial(
         seed=seed,
         found=plan.found,

@@ -144,3 +144,45 @@ def recheck(plan: Plan, margin: float | None = None, with_margins: bool = False)
                 )
             )
     return out
+
+
+@dataclass(frozen=True)
+class RestCheck:
+    """A pose where a pusher may leave the object (a switch-over, or the end of the plan):
+    the grasp alone must hold it there (``hold_margin``, a friction fraction) ."""
+
+    where: str
+    """"switch-over k" or "end"."""
+    pose: tuple[float, float, float]
+    hold_margin: float
+
+
+def rest_checks(plan: Plan) -> list[RestCheck]:
+    """The grasp-alone hold at every switch-over and at the end of the plan, re-checked with
+    the mechanics (independently of the planner)."""
+    model = StablePushModel(Scenario(plan.scenario))
+    rests = [(f"switch-over {k + 1}", push.poses[-1]) for k, push in enumerate(plan.pushes[:-1])]
+    if plan.pushes:
+        rests.append(("end", plan.pushes[-1].poses[-1]))
+    if not rests:
+        return []
+    margins = model.hold_margins(np.asarray([q for _, q in rests], dtype=float))
+    return [
+        RestCheck(where, tuple(float(v) for v in q), float(m))
+        for (where, q), m in zip(rests, margins, strict=True)
+    ]
+
+
+def patch_clearance(plan: Plan) -> float:
+    """Least distance, m, between the finger patch and the profile's boundary over every
+    pose of the plan (negative: the patch overhangs the edge)."""
+    scenario = Scenario(plan.scenario)
+    f = plan.scenario.fingers
+    q = plan.poses()
+    if not len(q):
+        return math.inf
+    c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+    dx, dz = f.center[0] - q[:, 0], f.center[1] - q[:, 1]
+    centre = np.stack([c * dx - s * dz, s * dx + c * dz], axis=1)  # R(theta)^T (f - o)
+    gap = scenario.polygon.clearance(centre) - f.radius
+    return float(np.where(scenario.polygon.contains(centre), gap, -np.inf).min())

@@ -35,15 +35,26 @@ def default_bounds(scenario: Scenario) -> tuple[Array, Array]:
 
 
 def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Array], Array]:
-    """(B, 3) poses -> (B,) bool: the whole finger disc on the profile, origin in bounds."""
+    """(B, 3) poses -> (B,) bool: the whole finger disc on the profile with
+    ``planner.grasp_clearance`` to spare, origin in bounds."""
     f = np.asarray(scenario.spec.fingers.center, dtype=float)
-    radius = scenario.spec.fingers.radius
+    radius = scenario.spec.fingers.radius + scenario.spec.planner.grasp_clearance
 
     def valid(q: Array) -> Array:
         ok = patch_on_profile(scenario.polygon, f, radius, q)
         return ok & np.all((q[:, :2] >= low[:2]) & (q[:, :2] <= high[:2]), axis=1)
 
     return valid
+
+
+def hold_validator(model: StablePushModel, margin: float) -> Callable[[Array], Array]:
+    """(B, 3) poses -> (B,) bool: the grasp alone holds the object at rest there, sparing
+    ``margin`` of the finger friction (where pushers may switch over, and at the goal)."""
+
+    def holds(q: Array) -> Array:
+        return model.hold_margins(q) >= margin
+
+    return holds
 
 
 def trrt_settings(scenario: Scenario, **overrides) -> TRRTSettings:
@@ -87,13 +98,21 @@ def plan_regrasp(
         state_valid=grasp_validator(scenario, low, high),
         labels=len(model.pushers),
         settings=settings,
+        rest_valid=(
+            None
+            if scenario.spec.planner.hold_margin is None
+            else hold_validator(model, scenario.spec.planner.hold_margin)
+        ),
     )
     result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
     return to_plan(scenario, model, result, settings, time.perf_counter() - t0)
 
 
 # The planner core's reasons, in the words of this problem.
-_REASONS = {"invalid goal": "goal pose does not keep the grasp (finger patch off the object)"}
+_REASONS = {
+    "invalid goal": "the goal pose does not keep the grasp (finger patch off the object or "
+    "too near its edge) or the grasp alone cannot hold the object there"
+}
 
 
 def to_plan(
@@ -155,7 +174,8 @@ def unit_steps(poses: Array, step: float, rho: float) -> Array:
     scale = np.array([1.0, 1.0, rho])
     for a, b in itertools.pairwise(poses):
         n = max(1, math.ceil(float(np.linalg.norm((b - a) * scale)) / step - 1e-9))
-        out.extend(a + (k / n) * (b - a) for k in range(1, n + 1))
+        out.extend(a + (k / n) * (b - a) for k in range(1, n))
+        out.append(b)  # exactly: the next push starts from this very pose
     return np.asarray(out)
 
 

@@ -10,9 +10,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import (
@@ -25,6 +26,8 @@ from pydantic import (
 )
 
 from planner.mechanics import geometry
+from planner.mechanics.grasp_hold import grasp_hold
+from planner.mechanics.limit_surface import patch_limit_surface
 
 GRAVITY = 9.81
 
@@ -67,7 +70,19 @@ class FingerSpec(_Model):
     radius: Finite = Field(gt=0, description="Patch radius, m.")
     grip_force: Finite = Field(gt=0, description="Squeeze force of each finger, N.")
     friction: Finite = Field(ge=0, description="Finger-object friction coefficient.")
-    rings: int = Field(2, ge=0, le=8, description="Rings of points around the centre point.")
+    rings: int = Field(
+        2,
+        ge=0,
+        le=8,
+        description="Rings of points around the centre point (the 'points' model; the "
+        "others use them only to show slip in the scene).",
+    )
+    model: Literal["disc", "ellipsoid", "points"] = Field(
+        "disc",
+        description="Patch friction model: 'disc' (the uniform disc's exact limit surface), "
+        "'ellipsoid' (its ellipsoidal approximation), 'points' (the paper's point contacts: "
+        "a centre point and rings, DESIGN.md §2).",
+    )
 
 
 class PusherSpec(_Model):
@@ -108,6 +123,21 @@ class PlannerSettings(_Model):
     switch_cost: Finite = Field(1.0, ge=0)
     keep_cost: Finite = Field(0.1, ge=0, description="Path cost per unit step.")
     margin: Finite = Field(0.0, ge=0, lt=1, description="Friction fraction a step must spare.")
+    hold_margin: Finite | None = Field(
+        0.15,
+        ge=0,
+        lt=1,
+        description="Friction fraction the grasp alone must spare holding the object at rest "
+        "at the start, the goal and every switch-over (no pusher). null: no such demand "
+        "(the paper's planner, which assumes a pusher is always there).",
+    )
+    grasp_clearance: Finite = Field(
+        1e-3,
+        ge=0,
+        le=0.05,
+        description="Least distance, m, between the finger patch and the profile's boundary "
+        "along the whole plan.",
+    )
     near_radius: Finite = Field(5e-3, gt=0, description="RRT* neighbourhood, m.")
     keep_pusher_rate: Finite = Field(
         0.4, ge=0, le=1, description="Random extensions that keep the parent's pusher."
@@ -181,6 +211,13 @@ class ScenarioSpec(_Model):
                 "fingers: the finger patch is not on the object at the start pose "
                 "(every point of the patch must lie inside the profile)"
             )
+        problems = [
+            f"{name}: {reason}"
+            for name in ("start", "goal")
+            for reason in rest_pose_problems(self, np.asarray(getattr(self, name)), profile)
+        ]
+        if problems:
+            raise ValueError("\n".join(problems))
         return self
 
 
@@ -193,6 +230,47 @@ def patch_on_profile(
     dx, dz = center[0] - q[:, 0], center[1] - q[:, 1]
     centre = np.stack([c * dx - s * dz, s * dx + c * dz], axis=1)  # R(theta)^T (f - o)
     return polygon.contains(centre) & (polygon.clearance(centre) >= radius)
+
+
+def rest_pose_problems(spec: ScenarioSpec, q: np.ndarray, profile_ccw: np.ndarray) -> list[str]:
+    """Why the object cannot be left at pose q (3,) with no pusher: the finger patch off the
+    object or nearer its edge than ``planner.grasp_clearance``, or the grasp alone unable
+    to hold it with ``planner.hold_margin`` (DESIGN.md §2, grasp-alone hold). Empty if none."""
+    f, p = spec.fingers, spec.planner
+    polygon = geometry.Polygon(profile_ccw)
+    centre = geometry.to_object(q, np.asarray([f.center], dtype=float))
+    if not polygon.contains(centre)[0]:
+        return ["the finger patch's centre is not on the object at this pose"]
+    gap = float(polygon.clearance(centre)[0]) - f.radius
+    out = []
+    if gap < p.grasp_clearance:
+        where = "overhangs" if gap < 0 else "comes within"
+        out.append(
+            f"the finger patch {where} {abs(gap) * 1e3:.2f} mm of the profile's edge; "
+            f"planner.grasp_clearance asks for {p.grasp_clearance * 1e3:.2f} mm"
+        )
+    com = (
+        np.asarray(spec.object.com, dtype=float)
+        if spec.object.com is not None
+        else geometry.centroid(profile_ccw)
+    )
+    surface = patch_limit_surface(
+        f.radius, f.grip_force, f.friction, "ellipsoid" if f.model == "ellipsoid" else "disc"
+    )
+    weight = spec.object.mass * spec.gravity
+    hold = grasp_hold(surface, q, com, np.asarray(f.center, dtype=float), weight)
+    if p.hold_margin is not None and hold.margin < p.hold_margin:
+        gauge = 1.0 - hold.margin if hold.holds else 1.0 / (1.0 + hold.margin)
+        _, fz, ty = hold.wrench
+        out.append(
+            f"the grasp alone cannot hold the object at rest here with the "
+            f"{p.hold_margin:.0%} hold margin (planner.hold_margin): it needs finger friction "
+            f"{gauge * f.friction:.3g} and must hold with {(1 - p.hold_margin) * f.friction:.3g} "
+            f"(fingers.friction {f.friction:g}); hold margin {hold.margin:.3f}. The patch "
+            f"must carry {fz:.3g} N and {abs(ty):.3g} N m about its centre; alone it can "
+            f"carry {surface.force_limit:.3g} N or {surface.torque_limit:.3g} N m"
+        )
+    return out
 
 
 def grasp_on_profile(spec: ScenarioSpec, q: np.ndarray, profile_ccw: np.ndarray) -> bool:
@@ -276,10 +354,19 @@ def describe_validation_error(exc: ValidationError) -> list[tuple[str, str]]:
     """(field path, reason) pairs from a pydantic error, paths joined with dots."""
     out = []
     for err in exc.errors():
-        loc = ".".join(str(x) for x in err["loc"]) or "(document)"
+        loc = ".".join(str(x) for x in err["loc"])
         msg = err["msg"].removeprefix("Value error, ")
-        out.append((loc, msg))
+        for line in msg.split("\n"):
+            # Document-level checks name their field: "goal: ...", "pushers.0.segment: ...".
+            named = _NAMED_REASON.match(line) if not loc else None
+            if named:
+                out.append((named.group(1), named.group(2)))
+            else:
+                out.append((loc or "(document)", line))
     return out
+
+
+_NAMED_REASON = re.compile(r"^([a-z_]+(?:\.[a-z0-9_]+)*): (.+)$")
 
 
 def parse_scenario(data: dict | str, source: str = "<document>") -> Scenario:

@@ -34,9 +34,13 @@ def box_doc(
     rings: int = 2,
     pushers: list[dict] | None = None,
     time_step: float = 0.1,
+    model: str = "disc",
     **extra,
 ) -> dict:
-    """A box scenario document; ``pushers`` default to full left, right and bottom sides."""
+    """A box scenario document; ``pushers`` default to full left, right and bottom sides.
+
+    These boxes test pushes, where a pusher is there: the grasp need not hold the object
+    alone (``planner.hold_margin`` null, no clearance) unless ``planner`` says so."""
     if pushers is None:
         pushers = [
             segment("left", (-a, -b), (-a, b), 0.6),
@@ -56,11 +60,13 @@ def box_doc(
             "grip_force": grip,
             "friction": mu_f,
             "rings": rings,
+            "model": model,
         },
         "pushers": pushers,
         "start": [0.0, 0.0, 0.0],
         "goal": [0.0, 0.0, 0.0],
         "time_step": time_step,
+        "planner": {"hold_margin": None, "grasp_clearance": 0.0},
     }
     doc.update(extra)
     return doc

@@ -123,3 +123,23 @@ def test_cli_check_prints_grasp_holds(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["grasp_holds"] is True
     assert out["hold_margin"] == pytest.approx(1 - M * G / (2 * MU * F), abs=1e-9)
+
+
+def test_api_refuses_a_goal_the_grasp_cannot_hold_and_check_reports_the_hold(api):
+    """25 mm from the COM the built-in square prism's grasp cannot hold with the 15% margin
+    (tests/test_planner.py derives it): a plan request is refused with 422 naming goal."""
+    body = {"scenario": "square-prism-offset-high-friction", "goal": [0.025, 0.0, 0.0]}
+    r = api.post("/api/plans", json=body)
+    assert r.status_code == 422, r.text
+    detail = {d["field"]: d["reason"] for d in r.json()["detail"]}
+    assert "goal" in detail and "cannot hold" in detail["goal"]
+    r = api.post(
+        "/api/check",
+        json={
+            "scenario": "square-prism-offset-high-friction",
+            "pose": [0.03, 0.0, 0.0],
+            "motion": [0.001, 0.0, 0.0],
+        },
+    )
+    assert r.status_code == 200, r.text
+    assert r.json()["grasp_holds"] is False and r.json()["hold_margin"] < 0

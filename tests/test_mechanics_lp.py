@@ -126,7 +126,8 @@ def random_motions(model, rng, count):
 )
 @pytest.mark.parametrize("margin", [0.0, 0.25])
 def test_cone_test_matches_force_lp(name, margin):
-    scenario = load_scenario(name)
+    # The LP is written over point contacts: the paper's discretisation of the patch.
+    scenario = load_scenario(name).with_changes(fingers={"model": "points"})
     model = StablePushModel(scenario, margin=margin)
     rng = np.random.default_rng(7)
     decided = stable_count = sticking_count = 0

@@ -64,6 +64,7 @@ def scenarios(draw) -> dict:
         mu_f=draw(st.floats(0.1, 1.0)),
         radius=draw(st.floats(0.1, 0.8)) * min(a, b),
         rings=draw(st.integers(0, 2)),
+        model=draw(st.sampled_from(["disc", "ellipsoid", "points"])),
         pushers=pushers,
         time_step=draw(st.floats(0.02, 0.2)),
     )
@@ -278,7 +279,7 @@ def test_rotating_the_object_frame(data, doc, phi):
     model = StablePushModel(parse_scenario(doc))
     r = rot(phi)
     rotated = map_points(doc, lambda p: r @ p)
-    rotated["start"] = [0.0, 0.0, -phi]
+    rotated["start"] = rotated["goal"] = [0.0, 0.0, -phi]
     model_r = StablePushModel(parse_scenario(rotated))
     q, dq = data.draw(motions(model.scenario))
     q_r = q - np.array([0.0, 0.0, phi])
@@ -302,7 +303,7 @@ def test_translating_the_object_frame(data, doc, ex, ez):
     e = np.array([ex, ez])
     model = StablePushModel(parse_scenario(doc))
     moved = map_points(doc, lambda p: p + e)
-    moved["start"] = [-ex, -ez, 0.0]
+    moved["start"] = moved["goal"] = [-ex, -ez, 0.0]
     model_t = StablePushModel(parse_scenario(moved))
     q, dq = data.draw(motions(model.scenario))
     delta = -rot(q[2]) @ e  # new origin relative to the old one, gripper frame

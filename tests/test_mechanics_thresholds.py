@@ -195,7 +195,9 @@ def test_lowering_on_the_bottom_pusher_depends_on_gravity():
 
 def test_square_prism_side_push_high_but_not_low_friction():
     q, dq = np.zeros(3), np.array([1e-3, 0.0, 0.0])
-    needed = 0.202 * 9.81 / (9.0 + 0.202 * 1e-3 / 0.1**2)  # h = 0.1 in the assets
+    # 2 mu_f F = 2 * 0.5 * 8.5 N in the assets, h = 0.1 s: needs 0.233 > 0.2.
+    needed = 0.202 * 9.81 / (8.5 + 0.202 * 1e-3 / 0.1**2)
+    assert 0.2 < needed < 0.6 * 0.85
     high = StablePushModel(load_scenario("square-prism-offset-high-friction"))
     low = StablePushModel(load_scenario("square-prism-offset-low-friction"))
     h_left = high.check(q, dq).pushers[high.names.index("left")]
@@ -212,7 +214,8 @@ def test_square_prism_side_push_high_but_not_low_friction():
 RINGS, RADIUS, GRIP_PIVOT, OMEGA = 1, 0.002, 5.0, 0.01
 
 
-def pivot_box(mu_p: float = 0.6):
+def pivot_box(mu_p: float = 0.6, model: str = "points"):
+    """The paper's Fig. 6/7 case in the paper's point model (a sticking centre point)."""
     return box(
         a=A,
         b=B,
@@ -222,6 +225,7 @@ def pivot_box(mu_p: float = 0.6):
         radius=RADIUS,
         rings=RINGS,
         pushers=[point("under", (0.0, -B), mu_p)],
+        model=model,
     )
 
 
@@ -276,6 +280,23 @@ def test_pivot_friction_threshold(factor, stable):
     v = model.check(np.zeros(3), np.array([0.0, 0.0, OMEGA])).pushers[0]
     assert v.stable is stable
     assert bool(model.feasible_pushers(np.zeros(3), np.array([0.0, 0.0, OMEGA]))[0, 0]) is stable
+
+
+@pytest.mark.parametrize("model", ["disc", "ellipsoid"])
+@pytest.mark.parametrize("mu_p", [0.6, 10.0])
+def test_pivot_about_finger_centre_is_not_stable_with_a_continuous_patch(model, mu_p):
+    """No point of a continuous patch carries a finite share of the grip: rotating about
+    the patch centre, the patch gives a pure torque and no force, so the point pusher at
+    (0, -b) must give (0, m g) and, for the torque, a force -T/b along X that nothing
+    balances: not stable for any pusher friction."""
+    model_ = StablePushModel(pivot_box(mu_p, model=model))
+    check = model_.check(np.zeros(3), np.array([0.0, 0.0, OMEGA]))
+    assert not check.sticking.any()
+    assert not check.stable
+    tau = 2 / 3 * MU_F * 2 * GRIP_PIVOT * RADIUS  # the patch's pure-rotation torque
+    np.testing.assert_allclose(check.motion_wrench[:2], (0.0, -M * G), atol=1e-9)
+    inertia = model_.inertia * OMEGA / model_.h**2
+    assert check.motion_wrench[2] == pytest.approx(-(tau + inertia), rel=1e-5)
 
 
 @pytest.mark.parametrize("offset", [(2e-6, 0), (-2e-6, 0), (0, 2e-6), (0, -2e-6)])

@@ -3,6 +3,7 @@ budgets, unreachable goals, plan files, and the generic planner core."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -13,9 +14,9 @@ from conftest import run_prepush
 
 from planner.bench import TABLE_II
 from planner.mechanics.stable_push import StablePushModel
-from planner.plan import Plan, recheck
+from planner.plan import Plan, patch_clearance, recheck, rest_checks
 from planner.planning import default_bounds, grasp_validator, plan_regrasp
-from planner.scenario import load_scenario
+from planner.scenario import ScenarioError, load_scenario
 from planner.search.trrt import TRRTSettings, TRRTStar
 
 REGRASPS = [name for name, _ in TABLE_II]
@@ -52,6 +53,13 @@ def test_every_trial_reaches_the_goal_with_stable_grasp_keeping_steps(first_plan
         for a, b in zip(plan.pushes, plan.pushes[1:], strict=False):
             assert a.poses[-1] == b.poses[0]
             assert a.pusher != b.pusher
+        # Wherever a pusher may leave, the grasp alone holds with the margin; the patch
+        # keeps its clearance from the edges all along.
+        rests = rest_checks(plan)
+        assert len(rests) == len(plan.pushes)
+        hold = plan.scenario.planner.hold_margin
+        assert all(r.hold_margin >= hold for r in rests), (name, seed, rests)
+        assert patch_clearance(plan) >= plan.scenario.planner.grasp_clearance - 1e-12
 
 
 def test_recheck_rejects_a_plan_with_a_tampered_step(first_plans):
@@ -69,7 +77,7 @@ def test_low_friction_offset_needs_the_bottom_pusher():
     s = load_scenario("square-prism-offset-low-friction")
     model = StablePushModel(s, margin=s.spec.planner.margin)
     # The straight horizontal push is not stable with any pusher (0.2 friction is too low
-    # to carry the weight: it needs m g / (2 mu_f F) = 1.98 / 9 = 0.22).
+    # to carry the weight: it needs m g / (2 mu_f F) = 1.98 / 8.5 = 0.233).
     straight = np.array([1e-3, 0.0, 0.0])
     assert not model.feasible_pushers(s.start, straight).any()
     for seed in SEEDS:
@@ -95,14 +103,33 @@ def test_high_friction_offset_is_one_side_push():
         assert [p.pusher for p in plan.pushes] == ["left"]
 
 
-def test_pivot_converges_to_a_single_pusher_with_the_centre_point_sticking():
+def test_pivot_about_the_finger_centre_needs_a_pusher_that_carries_the_weight():
+    """A rotation about the centre of the continuous patch gives no patch force, so the
+    pusher must give (0, m g) exactly, with the torque the patch resists. At 10 deg the
+    bottom face (normal 10 deg off vertical, inside the 0.85 x 0.6 cone of 27 deg) can,
+    pushing up at the lever (2/3) mu_f N R / (m g) = 0.0267 / 1.982 = 13.5 mm left of
+    the COM; at 45 deg its normal is outside that cone, the right face pushes up only
+    right of the COM (the wrong torque) and the left face cannot push up: no pusher can."""
+    s = load_scenario("square-prism-pivot")
+    model = StablePushModel(s, margin=s.spec.planner.margin)
+    turn = np.array([0.0, 0.0, math.radians(1.0) / 2])
+    at = {
+        deg: model.feasible_pushers(np.array([0, 0, math.radians(deg)]), turn)[0]
+        for deg in (10, 45)
+    }
+    assert at[10][model.names.index("bottom")]
+    assert not at[45].any()
+
+
+def test_pivot_is_one_bottom_push_with_no_point_sticking():
     s = load_scenario("square-prism-pivot")
     for seed in SEEDS:
-        plan = plan_regrasp(s, seed=seed)
+        # A generous budget: the single push is rare in the straight-line steering, and
+        # the verdict should not hang on the machine's load.
+        plan = plan_regrasp(s, seed=seed, time_limit=30.0)
         assert plan.found and plan.switch_overs == 0, plan.summary()
-        assert plan.pushes[0].pusher == "right"
-        # The pivot is about the finger centre: the centre point sticks along the way.
-        assert np.mean([n >= 1 for n in plan.pushes[0].sticking_points]) > 0.8
+        assert plan.pushes[0].pusher == "bottom"
+        assert all(n == 0 for n in plan.pushes[0].sticking_points)
 
 
 def test_large_manipulation_converges_to_at_most_one_switch_over():
@@ -167,11 +194,57 @@ def test_cancel_stops_the_search_and_progress_is_reported():
     assert all(r.new_edges.shape[1:] == (2, 3) for r in reports if len(r.new_edges))
 
 
-def test_goal_off_the_object_is_a_clear_no_plan():
-    s = load_scenario("square-prism-offset-high-friction").with_changes(goal=[0.2, 0.0, 0.0])
-    plan = plan_regrasp(s)
-    assert not plan.found and "grasp" in plan.reason
-    assert "no plan found" in plan.summary()
+def test_goal_off_the_object_is_refused_up_front():
+    s = load_scenario("square-prism-offset-high-friction")
+    with pytest.raises(ScenarioError) as exc:
+        s.with_changes(goal=[0.2, 0.0, 0.0])
+    assert [f for f, _ in exc.value.errors] == ["goal"]
+    assert "not on the object" in exc.value.errors[0][1]
+
+
+def test_goal_the_grasp_cannot_hold_is_refused_with_how_much():
+    """Finger 25 mm from the COM of the 0.202 kg prism: gravity's torque 0.0495 N m; the
+    9 mm patch at 2 x 8.5 N, mu 0.5 resists at most (2/3) 0.5 (17) 0.009 = 0.051 N m in
+    pure rotation, and less while it carries the 1.98 N weight too: with the 15% margin
+    (0.85 x 0.051 = 0.0434 N m < 0.0495) it is refused, naming the goal."""
+    s = load_scenario("square-prism-offset-high-friction")
+    with pytest.raises(ScenarioError) as exc:
+        s.with_changes(goal=[0.025, 0.0, 0.0])
+    (field, reason), *_ = exc.value.errors
+    assert field == "goal" and "cannot hold" in reason
+    assert "hold margin -" in reason or "hold margin 0.0" in reason
+    assert "0.0495 N m" in reason and "0.051 N m" in reason
+    run = run_prepush("plan", "square-prism-offset-high-friction", "--goal", "0.025", "0", "0")
+    assert run.returncode == 2
+    assert "goal: the grasp alone cannot hold" in run.stderr and "Traceback" not in run.stderr
+    # The built-in goal, 20 mm from the COM, spares 19%: accepted.
+    s.with_changes(goal=[0.02, 0.0, 0.0])
+
+
+def test_start_or_goal_too_near_the_edge_is_refused_with_how_much():
+    s = load_scenario("square-prism-offset-high-friction")
+    # The 9 mm patch at z = 2.9 mm is 12.5 - 2.9 - 9 = 0.6 mm from the top edge.
+    with pytest.raises(ScenarioError) as exc:
+        s.with_changes(goal=[0.0, -0.0029, 0.0])
+    (field, reason), *_ = exc.value.errors
+    assert field == "goal" and "0.60 mm" in reason and "1.00 mm" in reason
+    with pytest.raises(ScenarioError) as exc:
+        s.with_changes(start=[0.0, 0.0029, 0.0], goal=[0.0, 0.0029, 0.0])
+    assert {f for f, _ in exc.value.errors} == {"start", "goal"}
+    # A smaller clearance setting accepts it.
+    s.with_changes(goal=[0.0, -0.0029, 0.0], planner={"grasp_clearance": 5e-4})
+
+
+def test_clearance_is_kept_along_the_plan():
+    s = load_scenario("t-shape")
+    tight = s.with_changes(planner={"grasp_clearance": 0.0})
+    low, high = default_bounds(s)
+    # The clearance shrinks the valid set: a pose 0.5 mm from the edge is valid only
+    # without it (flange top at z = 17.5 mm, patch radius 5 mm, centre at 12 mm).
+    q = np.array([[0.0, -0.002, 0.0]])
+    assert grasp_validator(tight, low, high)(q)[0] and not grasp_validator(s, low, high)(q)[0]
+    plan = plan_regrasp(s, seed=0, max_switch_overs=99)
+    assert plan.found and patch_clearance(plan) >= 1e-3 - 1e-12
 
 
 def test_unreachable_goal_ends_at_the_budget_with_no_plan():
@@ -201,26 +274,31 @@ def test_plan_file_round_trip_and_recheck(tmp_path, first_plans):
 
 def test_margin_setting_is_stricter():
     s = load_scenario("square-prism-offset-low-friction")
-    q, dq = s.start, np.array([1e-3, -3e-5, 0.0])  # a push just below horizontal
+    # A push sinking 1 in 20: it needs 1.982 sqrt(1 + k^2) <= 8.5 (k + mu), k = 0.05:
+    # stable with mu = 0.2 (k >= 0.033), not with 0.85 x 0.2 = 0.17 (k >= 0.064).
+    q, dq = s.start, np.array([1e-3, -5e-5, 0.0])
     loose = StablePushModel(s, margin=0.0).feasible_pushers(q, dq)[0]
     strict = StablePushModel(s, margin=0.15).feasible_pushers(q, dq)[0]
     assert loose.any() and not strict.any()
+
+
+def double_motion_valid(q, dq):
+    """Test double: label 0 steps within 15 degrees of +x, label 1 within 15 of +z."""
+    dq = np.atleast_2d(dq)
+    cone = math.tan(math.radians(15))
+    along_x = (dq[:, 0] > 0) & (np.abs(dq[:, 1]) <= cone * dq[:, 0])
+    along_z = (dq[:, 1] > 0) & (np.abs(dq[:, 0]) <= cone * dq[:, 1])
+    return np.stack([along_x, along_z], axis=1)
+
+
+def double_state_valid(q):
+    return np.all((q >= -0.001) & (q <= 0.011), axis=1)
 
 
 def test_generic_core_with_a_test_double():
     """The planner knows nothing of mechanics: label 0 may only step within 15 degrees of
     +x, label 1 within 15 degrees of +z. The diagonal to the goal is neither: the path
     needs exactly one switch-over."""
-
-    def motion_valid(q, dq):
-        dq = np.atleast_2d(dq)
-        cone = math.tan(math.radians(15))
-        along_x = (dq[:, 0] > 0) & (np.abs(dq[:, 1]) <= cone * dq[:, 0])
-        along_z = (dq[:, 1] > 0) & (np.abs(dq[:, 0]) <= cone * dq[:, 1])
-        return np.stack([along_x, along_z], axis=1)
-
-    def state_valid(q):
-        return np.all((q >= -0.001) & (q <= 0.011), axis=1)
 
     settings = TRRTSettings(
         step=1e-3,
@@ -232,13 +310,51 @@ def test_generic_core_with_a_test_double():
         max_iterations=5000,
         goal_region_bias=0.0,
     )
-    result = TRRTStar(motion_valid, state_valid, 2, settings).plan(
+    result = TRRTStar(double_motion_valid, double_state_valid, 2, settings).plan(
         np.zeros(3), np.array([0.01, 0.01, 0.0])
     )
     assert result.found
     labels = result.labels[1:]
     switches = sum(a != b for a, b in itertools.pairwise(labels))
     assert switches == 1 and set(labels) == {0, 1}
+
+
+def test_core_switches_labels_only_where_rest_is_valid():
+    """The same double as above, with ``rest_valid`` true only for x < 2 mm and in the goal
+    region: the only plans go up along z first and switch near x = 0; with rest_valid
+    true only at the goal no plan may switch at all, so none is found."""
+
+    goal = np.array([0.01, 0.01, 0.0])
+
+    def near_goal(q):
+        return np.hypot(q[:, 0] - goal[0], q[:, 1] - goal[1]) <= 1e-3
+
+    settings = TRRTSettings(
+        step=1e-3,
+        rho=0.01,
+        max_switch_overs=1,
+        bounds_low=(0.0, 0.0, 0.0),
+        bounds_high=(0.01, 0.01, 0.0),
+        time_limit=10.0,
+        max_iterations=3000,
+        goal_region_bias=0.0,
+    )
+    for seed in range(3):
+        core = TRRTStar(
+            double_motion_valid,
+            double_state_valid,
+            2,
+            dataclasses.replace(settings, seed=seed),
+            rest_valid=lambda q: (q[:, 0] < 0.002) | near_goal(q),
+        )
+        result = core.plan(np.zeros(3), goal)
+        assert result.found
+        labels = result.labels[1:]
+        switch = [k for k in range(1, len(labels)) if labels[k] != labels[k - 1]]
+        assert len(switch) == 1 and labels[0] == 1
+        assert result.tree.q[result.path[switch[0]], 0] < 0.002
+    nowhere = TRRTStar(double_motion_valid, double_state_valid, 2, settings, rest_valid=near_goal)
+    assert not nowhere.plan(np.zeros(3), goal).found
 
 
 def test_cli_plan_writes_a_plan_and_reports(tmp_path):

@@ -351,8 +351,17 @@ def test_pivot_about_the_sticking_centre_point_holds():
     # A pure rotation about the finger centre: stable only through the centre point's
     # sticking friction (paper IV-E). MuJoCo's sticking contacts creep at v = R f / b
     # unless the noslip pass converges; unconverged (10 sweeps, tolerance 1e-6) this
-    # slipped 0.48 mm in the first 0.4 rad.
-    scenario = load_scenario(PIVOT)
+    # slipped 0.48 mm in the first 0.4 rad. The paper's point model of the patch (one
+    # ring, 30 N, rubber 0.8: the built-in pivot before issue 9), on purpose.
+    scenario = load_scenario(PIVOT).with_changes(
+        fingers={
+            "model": "points",
+            "rings": 1,
+            "grip_force": 30.0,
+            "friction": 0.8,
+            "radius": 0.006,
+        }
+    )
     plan = straight_plan(scenario, "right", (0.0, 0.0, 0.4), 12)
     model = StablePushModel(scenario)
     q = np.asarray(plan.pushes[0].poses)

@@ -40,7 +40,12 @@ from planner.mechanics.friction_cone import (
 )
 from planner.mechanics.geometry import Array
 from planner.mechanics.grasp_hold import GraspHold, grasp_hold, hold_margin
-from planner.mechanics.limit_surface import LimitSurface, patch_limit_surface
+from planner.mechanics.limit_surface import (
+    TORQUE_FACTOR,
+    LimitSurface,
+    disc_curve,
+    patch_limit_surface,
+)
 
 if TYPE_CHECKING:  # the scenario imports the mechanics, not the other way round
     from planner.scenario import Scenario
@@ -135,10 +140,19 @@ class StablePushModel:
         self.names = [p.name for p in self.pushers]
         self.polygon = friction_polygon(spec.facets)
         self.patch_center = np.asarray(spec.fingers.center, dtype=float)
-        # The patch at rest: the continuous disc (exact), whatever discretises it in motion.
+        self.patch_model = spec.fingers.model
+        # 'disc' / 'ellipsoid': the patch slides as a whole on its limit surface for any
+        # motion (no point carries a finite share of the grip); 'points': the paper's
+        # discretisation, whose points may stick one by one.
+        self.continuous = self.patch_model != "points"
+        # The patch at rest (grasp hold): the exact disc unless the ellipsoid is chosen.
         self.surface: LimitSurface = patch_limit_surface(
-            spec.fingers.radius, spec.fingers.grip_force, spec.fingers.friction
+            spec.fingers.radius,
+            spec.fingers.grip_force,
+            spec.fingers.friction,
+            "ellipsoid" if self.patch_model == "ellipsoid" else "disc",
         )
+        self.motion_surface = self.surface
         self.margin = margin
         self.cones: list[WrenchCone] = [self.cone(p, p.friction) for p in self.pushers]
         # The cones the planner tests against: friction reduced by the robustness margin.
@@ -182,6 +196,10 @@ class StablePushModel:
         p = self.fingers.points
         self._basis = np.column_stack([p[:, 1], -p[:, 0], (p * p).sum(axis=1), np.ones(len(p))])
         self._slide_force = self.fingers.friction * self.fingers.normal_force
+        curve = disc_curve()
+        self._curve_force = curve.force.tolist()
+        self._curve_torque = curve.torque.tolist()
+        self._beta_step = float(curve.beta[1])
         self._tol = FACE_TOLERANCE
         self._eq_tol = EQUALITY_TOLERANCE * FACE_TOLERANCE
         self._n_faces = len(self._faces)
@@ -209,17 +227,29 @@ class StablePushModel:
         vcx = v[:, 0] + w * (cz - q[:, 1])
         vcz = v[:, 1] - w * (cx - q[:, 0])
         scale = np.sqrt(vcx * vcx + vcz * vcz) + self.rho * np.abs(w)
-        sticking = speed <= self.stick_tolerance * scale[:, None]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            k = np.where(sticking, 0.0, -self.fingers.friction * self.fingers.normal_force / speed)
-        fx = k * ux
-        fz = k * uz
         dx = pts[None, :, 0] - cx[:, None]
         dz = pts[None, :, 1] - cz[:, None]
+        if self.continuous:
+            # The patch's wrench for the twist about its centre, then carried to the COM.
+            # A zero motion (no push) leaves the patch at rest: every point sticks.
+            pc = self.patch_center
+            twist = np.stack(
+                [v[:, 0] + w * (pc[1] - q[:, 1]), v[:, 1] - w * (pc[0] - q[:, 0]), w], 1
+            )
+            patch = self.motion_surface.friction_wrench(twist)
+            fsx, fsz = patch[:, 0], patch[:, 1]
+            tsy = patch[:, 2] + (pc[1] - cz) * fsx - (pc[0] - cx) * fsz
+            sticking = np.repeat((scale == 0.0)[:, None], len(pts), axis=1)
+        else:
+            sticking = speed <= self.stick_tolerance * scale[:, None]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                k = np.where(sticking, 0.0, -self._slide_force / speed)
+            fx, fz = k * ux, k * uz
+            fsx, fsz, tsy = fx.sum(1), fz.sum(1), (dz * fx - dx * fz).sum(1)
         # Sliding friction + gravity - M a, gripper frame, about the COM.
-        gx = fx.sum(1) - self.mass * vcx / h
-        gz = fz.sum(1) - self.weight - self.mass * vcz / h
-        ty = (dz * fx - dx * fz).sum(1) - self.inertia * w / h
+        gx = fsx - self.mass * vcx / h
+        gz = fsz - self.weight - self.mass * vcz / h
+        ty = tsy - self.inertia * w / h
         # Forces into the object frame with R(theta)^T.
         wrench = np.stack([c * gx - s * gz, s * gx + c * gz, ty / self.rho], axis=1)
         offsets = np.stack(
@@ -246,7 +276,7 @@ class StablePushModel:
         robust cones when a margin is set)? Accepts a single (3,) pair or a batch."""
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
-        if q.size == 3 and dq.size == 3:
+        if q.size == 3 and dq.size == 3 and (not self.continuous or dq.any()):
             return self._feasible_one(q.reshape(3), dq.reshape(3))
         mw = self.motion_wrench(q, dq)
         required = -mw.wrench
@@ -281,20 +311,26 @@ class StablePushModel:
         vcz = vz - w * (cx - x)
         # Material velocity at finger point p: u = a + w J p (twist about the origin).
         ax, az = vx - w * z, vz + w * x
-        speed2 = self._basis @ (2.0 * w * ax, 2.0 * w * az, w * w, ax * ax + az * az)
-        scale = math.hypot(vcx, vcz) + self.rho * abs(w)
-        sticking = speed2 <= (self.stick_tolerance * scale) ** 2
-        any_sticking = bool(sticking.any())
-        if any_sticking:
-            with np.errstate(invalid="ignore", divide="ignore"):
-                k = np.where(sticking, 0.0, -self._slide_force / np.sqrt(speed2))
+        any_sticking = False
+        if self.continuous:
+            fx, fz, torque = self._patch_wrench_one(ax, az, w)
+            torque -= cz * fx - cx * fz  # about the gripper origin -> about the COM
         else:
-            k = -self._slide_force / np.sqrt(speed2)
-        # Sliding friction: sum k u and its torque sum k (Jp . u) about the gripper origin.
-        kjx, kjz, kp2, ksum = (k @ self._basis).tolist()
-        fx = w * kjx + ax * ksum
-        fz = w * kjz + az * ksum
-        torque = w * kp2 + ax * kjx + az * kjz - (cz * fx - cx * fz)  # now about the COM
+            speed2 = self._basis @ (2.0 * w * ax, 2.0 * w * az, w * w, ax * ax + az * az)
+            scale = math.hypot(vcx, vcz) + self.rho * abs(w)
+            sticking = speed2 <= (self.stick_tolerance * scale) ** 2
+            any_sticking = bool(sticking.any())
+            if any_sticking:
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    k = np.where(sticking, 0.0, -self._slide_force / np.sqrt(speed2))
+            else:
+                k = -self._slide_force / np.sqrt(speed2)
+            # Sliding friction: sum k u and its torque sum k (Jp . u) about the gripper
+            # origin.
+            kjx, kjz, kp2, ksum = (k @ self._basis).tolist()
+            fx = w * kjx + ax * ksum
+            fz = w * kjz + az * ksum
+            torque = w * kp2 + ax * kjx + az * kjz - (cz * fx - cx * fz)  # now about the COM
         # + gravity - M a (gripper frame), then forces into the object frame with R^T.
         gx = fx - self.mass * vcx / h
         gz = fz - self.weight - self.mass * vcz / h
@@ -314,6 +350,32 @@ class StablePushModel:
             verts = self._vertices(offsets)
             ok = self._sticking_verdicts(np.array(required), verts, ok)
         return ok[None, :]
+
+    def _patch_wrench_one(self, ax: float, az: float, w: float) -> tuple[float, float, float]:
+        """The continuous patch's friction (fx, fz, ty) on the object, ty about the gripper
+        origin, for the twist (a, w) about that origin (one motion, Python floats):
+        :meth:`LimitSurface.friction_wrench` written out, for speed."""
+        px, pz = self.patch_center.tolist()
+        ux, uz = ax + w * pz, az - w * px  # the patch centre's velocity
+        speed = math.hypot(ux, uz)
+        surface = self.motion_surface
+        limit, radius = surface.force_limit, surface.radius
+        spin = abs(w) * radius
+        if surface.model == "ellipsoid":
+            c = (TORQUE_FACTOR * radius) ** 2
+            norm = math.sqrt(ux * ux + uz * uz + c * w * w)
+            fx, fz, ty = -limit * ux / norm, -limit * uz / norm, -limit * c * w / norm
+        else:
+            x = math.atan2(spin, speed) / self._beta_step
+            i = min(int(x), len(self._curve_force) - 2)
+            t = x - i
+            cf, ct = self._curve_force, self._curve_torque
+            f = limit * (cf[i] + t * (cf[i + 1] - cf[i]))
+            tau = limit * radius * (ct[i] + t * (ct[i + 1] - ct[i]))
+            fx = -f * ux / speed if speed > 0.0 else 0.0
+            fz = -f * uz / speed if speed > 0.0 else 0.0
+            ty = -math.copysign(tau, w) if w != 0.0 else 0.0
+        return fx, fz, ty + pz * fx - px * fz
 
     def _sticking_vertices(self, mw: MotionWrench, b: int) -> Array:
         return self._vertices(mw.offsets[b][mw.sticking[b]])

@@ -4,7 +4,11 @@ Like OMPL, the planner knows nothing of pushing: it asks
 
 - ``motion_valid(q, dq) -> (B, P) bool``: for B unit steps from q (B, 3) by dq (B, 3),
   which of the P *labels* (pushers) can make the step, and
-- ``state_valid(q) -> (B,) bool``: may the configuration be visited (grasp, workspace).
+- ``state_valid(q) -> (B,) bool``: may the configuration be visited (grasp, workspace);
+- ``rest_valid(q) -> (B,) bool`` (optional): may the labels change there, and may a path
+  end there? (For pushing: the grasp alone holds the object at rest, so any pusher
+  schedule, break-before-make included, keeps it.) Labels change only at such nodes, and
+  only such nodes count as reaching the goal.
 
 Which pusher is in contact is part of the search state: every node keeps, per label, the
 cheapest way found to arrive there pushing with that label (cost, parent node, parent's
@@ -104,12 +108,15 @@ class Tree:
         self.parent = np.full((capacity, labels), -1, dtype=np.int64)
         self.parent_label = np.full((capacity, labels), NO_LABEL, dtype=np.int64)
         self.switches = np.zeros((capacity, labels), dtype=np.int64)
+        self.rest = np.ones(capacity, dtype=bool)
+        """Per node: may the label change here (``rest_valid``)?"""
         self.children: dict[tuple[int, int], list[tuple[int, int]]] = {}
         self.size = 0
 
     def _grow(self) -> None:
         n = 2 * len(self.q)
         self.q = np.resize(self.q, (n, 3))
+        self.rest = np.resize(self.rest, n)
         for name, fill in (
             ("cost", np.inf),
             ("parent", -1),
@@ -121,10 +128,11 @@ class Tree:
             new[: len(old)] = old
             setattr(self, name, new)
 
-    def add(self, q: Array) -> int:
+    def add(self, q: Array, rest: bool = True) -> int:
         if self.size == len(self.q):
             self._grow()
         self.q[self.size] = q
+        self.rest[self.size] = rest
         self.size += 1
         return self.size - 1
 
@@ -245,16 +253,18 @@ class TRRTStar:
         state_valid: StateValidator,
         labels: int,
         settings: TRRTSettings,
+        rest_valid: StateValidator | None = None,
     ):
         self.motion_valid = motion_valid
         self.state_valid = state_valid
+        self.rest_valid = rest_valid
         self.labels = labels
         self.s = settings
         self.scale = np.array([1.0, 1.0, settings.rho])
         self.rng = np.random.default_rng(settings.seed)
         self.stats: Counter[str] = Counter()
-        """Why extensions stopped (transition_rejected, grasp_lost, not_stable) and how
-        many unit steps were added."""
+        """Why extensions stopped (transition_rejected, grasp_lost, not_stable,
+        no_switch_here) and how many unit steps were added."""
         self.temperature = settings.temperature
         self._fails = 0
         self._samples = np.zeros((0, 3))
@@ -264,18 +274,34 @@ class TRRTStar:
     def distance(self, a: Array, b: Array) -> Array:
         return np.linalg.norm((b - a) * self.scale, axis=-1)
 
+    def _in_goal_region(self, goal: Array) -> Array:
+        """A uniform random configuration within the goal tolerances (3,)."""
+        s = self.s
+        r = s.goal_position_tolerance * math.sqrt(self.rng.random())
+        a = self.rng.uniform(0.0, 2.0 * math.pi)
+        dt = self.rng.uniform(-1.0, 1.0) * s.goal_angle_tolerance
+        return goal + np.array([r * math.cos(a), r * math.sin(a), dt])
+
+    def _rest(self, q: Array) -> bool:
+        """``rest_valid`` for one configuration (3,) (True when none is given)."""
+        return True if self.rest_valid is None else bool(self.rest_valid(q[None])[0])
+
     def in_goal(self, q: Array, goal: Array) -> bool:
         return (
             math.hypot(q[0] - goal[0], q[1] - goal[1]) <= self.s.goal_position_tolerance
             and abs(q[2] - goal[2]) <= self.s.goal_angle_tolerance
         )
 
-    def arrival(self, cost: Array, switches: Array) -> tuple[Array, Array, Array]:
+    def arrival(
+        self, cost: Array, switches: Array, rest: Array | bool = True
+    ) -> tuple[Array, Array, Array]:
         """Cheapest way to *leave* a node with each label, given its per-label arrival
-        costs (..., P): keep the label, or switch over from the cheapest one.
+        costs (..., P): keep the label, or switch over from the cheapest one where the
+        node allows it (``rest`` (...,) bool, see ``rest_valid``).
         Returns (cost (..., P), parent label (..., P), switches (..., P))."""
         p = self.labels
-        switch = cost[..., None, :] + self.s.switch_cost * (1 - np.eye(p))  # [.., l, l']
+        change = np.where(np.asarray(rest)[..., None, None], self.s.switch_cost, np.inf)
+        switch = cost[..., None, :] + np.where(np.eye(p, dtype=bool), 0.0, change)  # [.., l, l']
         from_label = np.argmin(switch, axis=-1)
         leave = np.take_along_axis(switch, from_label[..., None], axis=-1)[..., 0]
         sw = np.take_along_axis(switches, from_label, axis=-1) + (from_label != np.arange(p))
@@ -337,6 +363,8 @@ class TRRTStar:
                 return
             g = np.asarray(goal_nodes)
             cost = tree.cost[g].ravel()
+            if not np.isfinite(cost).any():
+                return
             sw = np.where(np.isfinite(cost), tree.switches[g].ravel(), np.iinfo(np.int64).max)
             fewest = np.flatnonzero(sw == sw.min())
             k = int(fewest[np.argmin(cost[fewest])])
@@ -367,7 +395,7 @@ class TRRTStar:
             reported = tree.size
             last_report = time.perf_counter()
 
-        if not self.state_valid(goal[None])[0]:
+        if not self.state_valid(goal[None])[0] or not self._rest(goal):
             reason = "invalid goal"  # no search can end there
         while reason != "invalid goal":
             update_best()
@@ -399,7 +427,11 @@ class TRRTStar:
             u = self.rng.random()
             if u < s.goal_bias:
                 path = tree.path(*best)[0] if best is not None else []
-                target, parent = goal, self._goal_parent(tree, nn, goal, np.asarray(path))
+                # Half the time a point of the goal region rather than its centre: a
+                # push that is stable only along a slightly curved line (a rotation
+                # about a point near, not at, the finger centre) may still end there.
+                target = goal if self.rng.random() < 0.5 else self._in_goal_region(goal)
+                parent = self._goal_parent(tree, nn, target, np.asarray(path))
             elif u < s.goal_bias + s.goal_region_bias:
                 # The last pushes must arrive along a stable direction, rarely the
                 # straight one: denser samples around the goal give them somewhere to
@@ -414,7 +446,7 @@ class TRRTStar:
                     # is ranked by, and branches that never switch are rare otherwise.
                     only = tree.best_label(parent) if parent else self.rng.integers(self.labels)
             for node in self._extend(tree, nn, parent, target, goal, goal_scale, only):
-                if self.in_goal(tree.q[node], goal):
+                if self.in_goal(tree.q[node], goal) and tree.rest[node]:
                     goal_nodes.append(node)
 
         update_best()
@@ -471,6 +503,13 @@ class TRRTStar:
             if not labels.any():
                 self.stats["not_stable"] += 1
                 break
+            # Only labels the parent can be left with: where it is no rest_valid
+            # configuration, the one it was reached with.
+            leave = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[0]
+            labels = labels & np.isfinite(leave)
+            if not labels.any():
+                self.stats["no_switch_here"] += 1
+                break
             self.stats["steps_added"] += 1
             parent = self._connect(tree, nn, parent, chain[k + 1], labels)
             added.append(parent)
@@ -518,7 +557,7 @@ class TRRTStar:
             prefix[going] = np.where(prefix[going] == _GOAL_LOOKAHEAD, more, prefix[going])
         complete = (prefix >= n_steps[:, None]) & (n_steps[:, None] > 0)  # (C, P)
         if complete.any():
-            leave, _, _ = self.arrival(tree.cost[cand], tree.switches[cand])
+            leave, _, _ = self.arrival(tree.cost[cand], tree.switches[cand], tree.rest[cand])
             score = np.where(complete, leave, np.inf).min(axis=1) + s.keep_cost * d / s.step
             return int(cand[np.argmin(score)])
         moving = np.flatnonzero(prefix.max(axis=1) > 0)
@@ -584,7 +623,9 @@ class TRRTStar:
         ok = self.motion_valid(chain[:-1], np.diff(chain, axis=0)).all(axis=0)
         if not ok.any() or not self.state_valid(chain[1:]).all():
             return
-        leave, from_label, sw = self.arrival(tree.cost[path[i]], tree.switches[path[i]])
+        leave, from_label, sw = self.arrival(
+            tree.cost[path[i]], tree.switches[path[i]], tree.rest[path[i]]
+        )
         step_cost = s.keep_cost * d / s.step / n
         end_cost = np.where(ok, leave + n * step_cost, np.inf)  # arriving at qj with l
         nxt = labels[j + 1] if j + 1 < len(path) else None
@@ -596,7 +637,8 @@ class TRRTStar:
                 return
         else:
             # Leaving qj with the next push's pusher: switch-over if it differs.
-            via = end_cost + s.switch_cost * (np.arange(self.labels) != nxt)
+            change = s.switch_cost if self._rest(qj) else np.inf
+            via = end_cost + np.where(np.arange(self.labels) != nxt, change, 0.0)
             lab = int(np.argmin(via))
             old = tree.cost[path[j + 1], nxt]
             edge = old - tree.cost[path[j], labels[j]] - s.switch_cost * (labels[j] != nxt)
@@ -606,7 +648,7 @@ class TRRTStar:
         prev, prev_label = path[i], int(from_label[lab])
         cost, switches = float(leave[lab]), int(sw[lab])
         for k in range(1, n + 1):
-            node = tree.add(chain[k])
+            node = tree.add(chain[k], self._rest(chain[k]))
             nn.add(chain[k])
             cost += step_cost
             tree.link(node, lab, prev, prev_label, cost, switches)
@@ -665,7 +707,7 @@ class TRRTStar:
         gap = self.distance(tree.q[near], q_new) if len(near) else np.zeros(0)
         near = near[(near != parent) & (gap > 1e-6 * s.step)]
         cand = np.concatenate([[parent], near]).astype(np.int64)
-        leave, from_label, sw = self.arrival(tree.cost[cand], tree.switches[cand])
+        leave, from_label, sw = self.arrival(tree.cost[cand], tree.switches[cand], tree.rest[cand])
         length = self.distance(tree.q[cand], q_new)
         bound = leave + (s.keep_cost * length / s.step)[:, None]  # (C, P) if feasible
         ok = np.zeros((len(cand), self.labels), dtype=bool)
@@ -679,7 +721,7 @@ class TRRTStar:
             ok[1 + worth] = self._edge_labels(tree.q[near[worth]], ends)
         total = np.where(ok, bound, np.inf)
         pick = np.argmin(total, axis=0)  # (P,)
-        i = tree.add(q_new)
+        i = tree.add(q_new, self._rest(q_new))
         nn.add(q_new)
         for lab in np.flatnonzero(np.isfinite(total[pick, np.arange(self.labels)])):
             c = pick[lab]
@@ -699,7 +741,7 @@ class TRRTStar:
         """Re-parent near nodes (per label) through the new node i when that is cheaper
         and feasible; their subtrees' costs shift by the same amount."""
         s = self.s
-        leave, from_label, sw = self.arrival(tree.cost[i], tree.switches[i])
+        leave, from_label, sw = self.arrival(tree.cost[i], tree.switches[i], tree.rest[i])
         length = self.distance(tree.q[i], tree.q[near])
         new = leave[None, :] + (s.keep_cost * length / s.step)[:, None]  # (C, P)
         # Only edges that would lower some label's cost are checked.
