@@ -199,7 +199,7 @@ def test_goal_off_the_object_is_refused_up_front():
     with pytest.raises(ScenarioError) as exc:
         s.with_changes(goal=[0.2, 0.0, 0.0])
     assert [f for f, _ in exc.value.errors] == ["goal"]
-    assert "not on the object" in exc.value.errors[0][1]
+    assert "off the object" in exc.value.errors[0][1]
 
 
 def test_goal_the_grasp_cannot_hold_is_refused_with_how_much():
