@@ -64,7 +64,8 @@ STRAIGHT_TOLERANCE = 1e-7
 PRISM_TOLERANCE = 1e-4
 """Relative area by which sections across the thickness may differ for a prism."""
 LARGE_PART = 1.0
-"""m: a part larger than this across is almost certainly in other units."""
+"""m: a part larger than this across is almost certainly in other units (and beyond the
+scenario's bounds)."""
 SMALL_PART = 1e-3
 
 DEFAULT_FINGER_RADIUS = 6e-3
@@ -207,20 +208,21 @@ def load_mesh(data: bytes, filename: str, max_bytes: int = MAX_MESH_BYTES) -> tr
 
 def watertight_problems(mesh: trimesh.Trimesh) -> list[str]:
     """What keeps the surface from enclosing a volume (empty when it is watertight)."""
-    edges, uses = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    if mesh.is_watertight:
+        return []
+    edges = mesh.edges_sorted
+    keys = edges[:, 0].astype(np.int64) * len(mesh.vertices) + edges[:, 1]
+    _, first, uses = np.unique(keys, return_index=True, return_counts=True)
     problems = []
-    open_edges = edges[uses == 1]
-    if len(open_edges):
-        where = mesh.vertices[open_edges[0]].mean(axis=0)
+    if np.any(uses == 1):
+        where = mesh.vertices[edges[first[uses == 1][0]]].mean(axis=0)
         problems.append(
-            f"{len(open_edges)} open edge(s) used by one triangle only (a gap in the surface, "
-            f"e.g. near ({where[0]:.4g}, {where[1]:.4g}, {where[2]:.4g}) in file units)"
+            f"{int(np.sum(uses == 1))} open edge(s) used by one triangle only (a gap in the "
+            f"surface, e.g. near ({where[0]:.4g}, {where[1]:.4g}, {where[2]:.4g}) in file units)"
         )
     if np.any(uses > 2):
         problems.append(f"{int(np.sum(uses > 2))} edge(s) shared by more than two triangles")
-    if not problems and not mesh.is_watertight:
-        problems.append("the surface is not closed")
-    return problems
+    return problems or ["the surface is not closed"]
 
 
 # ---------------------------------------------------------------- frames and masses
@@ -238,6 +240,8 @@ def to_object_axes(mesh: trimesh.Trimesh, scale: float, grasp_axis: str) -> trim
 def held_body(mesh: trimesh.Trimesh, warnings: list[str]) -> tuple[trimesh.Trimesh, int]:
     """The largest separate body (the fingers hold one); a body with inner cavity shells
     stays whole."""
+    if mesh.body_count <= 1:  # connected vertices: cheaper than splitting
+        return mesh, 1
     bodies = mesh.split(only_watertight=False)
     if len(bodies) <= 1 or any(b.volume < 0 for b in bodies):
         return mesh, max(len(bodies), 1)
@@ -346,21 +350,24 @@ def cut_holes(piece: sg.Polygon, warnings: list[str]) -> sg.Polygon:
 
 
 def drop_straight_vertices(ring: np.ndarray, tol: float = STRAIGHT_TOLERANCE) -> np.ndarray:
-    """(N, 2) closed ring without vertices lying on the line through their neighbours."""
-    pts = list(ring)
-    changed = True
-    while changed and len(pts) > 3:
-        changed = False
-        for i in range(len(pts)):
-            a, b, c = pts[i - 1], pts[i], pts[(i + 1) % len(pts)]
-            ac = c - a
-            length = float(np.hypot(*ac))
-            if length == 0 or abs(float(geometry.cross2(ac, b - a))) / length < tol:
-                if length == 0 or 0.0 <= float(np.dot(b - a, ac)) <= length**2:
-                    pts.pop(i)
-                    changed = True
-                    break
-    return np.asarray(pts)
+    """(N, 2) closed ring without vertices lying on the segment between their neighbours
+    (a finely tessellated flat face leaves many in a section)."""
+    pts = np.asarray(ring, dtype=float)
+    while len(pts) > 3:
+        a, c = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
+        ac, ab = c - a, pts - a
+        length = np.hypot(ac[:, 0], ac[:, 1])
+        off = np.abs(geometry.cross2(ac, ab)) / np.where(length > 0, length, 1.0)
+        along = np.einsum("ij,ij->i", ab, ac)
+        straight = (length == 0) | ((off < tol) & (along >= 0) & (along <= length**2))
+        # Drop no two neighbours at once (each test assumed its neighbours stay).
+        even = np.arange(len(pts)) % 2 == 0
+        even[-1] &= len(pts) % 2 == 0
+        drop = straight & even if np.any(straight & even) else straight & ~even
+        if not drop.any() or len(pts) - drop.sum() < 3:
+            break
+        pts = pts[~drop]
+    return pts
 
 
 def profile_of(part: sg.Polygon, warnings: list[str]) -> tuple[np.ndarray, float]:
@@ -541,12 +548,14 @@ def read_part(
         warnings.append("the mesh was inside out (its normals point inwards) and was inverted")
     mesh = to_object_axes(raw, UNITS[options.units], options.grasp_axis)
     size = float(np.max(mesh.extents))
-    if size > LARGE_PART:
-        warnings.append(
+    if size > LARGE_PART:  # the scenario's bounds would refuse every coordinate: say why
+        raise _refuse(
+            source,
+            "units",
             f"the part is {size:.4g} m across read in {options.units}: a part a gripper holds "
-            "is rarely over 1 m, so the file is almost certainly in mm (use units mm)"
+            f"is at most {LARGE_PART:g} m, so the file is almost certainly in mm (use units mm)",
         )
-    elif size < SMALL_PART:
+    if size < SMALL_PART:
         warnings.append(
             f"the part is {size * 1e3:.4g} mm across read in {options.units}: is the file in "
             "metres (use units m)?"
@@ -696,12 +705,15 @@ def scenario_from_mesh(
     warnings: list[str] = []
     part = read_part(data, source, options, max_bytes, warnings)
     sec = profile_section(part, options.offset, source, warnings)
-    document = scenario_document(source, options, part, sec, warnings)
+    hints = [("units", w) for w in warnings if "use units" in w]
+    try:
+        document = scenario_document(source, options, part, sec, warnings)
+    except ScenarioError as exc:
+        raise ScenarioError(exc.source, exc.errors + hints) from None
     try:
         scenario = parse_scenario(document, source=f"from mesh {source}")
     except ScenarioError as exc:  # fields of the document made: "scenario.<path>"
         made = [(f"scenario.{f}" if f != "(document)" else "scenario", r) for f, r in exc.errors]
-        hints = [("units", w) for w in warnings if "units" in w]
         raise ScenarioError(exc.source, made + hints) from None
     props, scale = part.props, UNITS[options.units]
     report = MeshReport(
