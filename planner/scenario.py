@@ -12,7 +12,7 @@ import math
 import os
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import (
@@ -122,6 +122,11 @@ class PlannerSettings(_Model):
     )
     workspace: tuple[Point2, Point2] | None = Field(
         None, description="((xmin, zmin), (xmax, zmax)) bounds of the object origin, m."
+    )
+    steer: Literal["none"] = Field(
+        "none",
+        description="How an extension picks its direction: 'none' steps straight at the "
+        "sample and stops at the first step no pusher can make stably.",
     )
 
 
