@@ -164,16 +164,17 @@ def test_same_seed_same_plan_and_other_seed_other_tree():
 def test_iteration_and_node_budgets_are_respected():
     s = load_scenario("t-shape")
     plan = plan_regrasp(s, seed=1, max_switch_overs=0, max_iterations=25)
-    assert plan.iterations <= 25 and plan.reason in {"iteration limit", "goal reached"}
+    assert plan.iterations <= 25
+    assert plan.reason == "goal reached" or plan.reason.startswith("iteration limit")
     plan = plan_regrasp(s, seed=1, max_switch_overs=0, max_nodes=40)
     # An extension in progress may finish its current step: at most one node over.
-    assert plan.tree_size <= 41 and plan.reason == "node limit"
+    assert plan.tree_size <= 41 and plan.reason.split(":")[0] == "node limit"
 
 
 def test_time_budget_ends_the_search():
     s = load_scenario("t-shape")
     plan = plan_regrasp(s, seed=2, max_switch_overs=0, time_limit=0.2)
-    assert plan.reason == "time limit"
+    assert plan.reason.split(":")[0] == "time limit"
     assert plan.planning_time_s >= 0.2
 
 
@@ -254,8 +255,33 @@ def test_unreachable_goal_ends_at_the_budget_with_no_plan():
     spec["pushers"] = [p for p in spec["pushers"] if p["name"] == "bottom"]
     s = s.with_changes(pushers=spec["pushers"])
     plan = plan_regrasp(s, max_iterations=300)
-    assert not plan.found and plan.reason == "iteration limit"
+    assert not plan.found and plan.reason.startswith("iteration limit: tree stalled")
     assert plan.pushes == []
+    # The bottom pusher (friction 0.6 * 0.85) can carry the object sideways only by
+    # |fx| <= 0.51 fz while lifting it, and the patch (radius 6 mm) leaves the 25 mm face
+    # after 6.5 mm of lift: a few mm sideways at most, so the tree stalls far from 20 mm.
+    assert plan.blocked is not None and plan.blocked.kind == "stalled"
+    assert plan.blocked.position_m > 0.01 and plan.blocked.pushers_moving == ["bottom"]
+    assert f"{plan.blocked.position_m * 1e3:.1f} mm" in plan.reason
+
+
+def test_no_stable_push_from_the_start_is_named(tmp_path):
+    # A frictionless side pusher cannot carry any of the weight (1.98 N): the sliding
+    # patch would have to carry exactly all of it, 9 N * u_z = -1.98 N, a set of motions
+    # of measure zero that neither the search nor the probes can hit.
+    s = load_scenario("square-prism-offset-low-friction")
+    spec = s.spec.model_dump(mode="json")
+    s = s.with_changes(
+        pushers=[dict(p, friction=0.0) for p in spec["pushers"] if p["name"] == "left"]
+    )
+    plan = plan_regrasp(s, max_iterations=50)
+    assert not plan.found and plan.tree_size == 1
+    assert plan.blocked.kind == "no stable push" and plan.blocked.pushers_moving == []
+    assert "no stable push from the start for any pusher" in plan.summary()
+    path = tmp_path / "frictionless.json"
+    path.write_text(s.with_changes(planner={"max_iterations": 50}).to_json())
+    run = run_prepush("plan", str(path), "--quiet")
+    assert run.returncode == 1 and "no stable push from the start" in run.stdout
 
 
 def test_plan_file_round_trip_and_recheck(tmp_path, first_plans):
@@ -293,6 +319,19 @@ def double_motion_valid(q, dq):
 
 def double_state_valid(q):
     return np.all((q >= -0.001) & (q <= 0.011), axis=1)
+
+
+def test_core_names_a_start_where_every_feasible_step_is_invalid():
+    """Any step is feasible for label 0, but only the start itself is a valid state."""
+    settings = TRRTSettings(max_iterations=50, bounds_low=(-0.01,) * 3, bounds_high=(0.01,) * 3)
+    far = TRRTStar(
+        lambda q, dq: np.ones((len(np.atleast_2d(q)), 1), dtype=bool),
+        lambda q: np.all(np.abs(q - [0, 0, 0]) < 1e-9, axis=1) | (np.abs(q[:, 0] - 0.01) < 1e-9),
+        1,
+        settings,
+    ).plan(np.zeros(3), np.array([0.01, 0.0, 0.0]))
+    assert not far.found and far.blocked.kind == "no valid motion"
+    assert far.blocked.moving.tolist() == [False] and far.blocked.distance == pytest.approx(0.01)
 
 
 def test_generic_core_with_a_test_double():
@@ -355,6 +394,55 @@ def test_core_switches_labels_only_where_rest_is_valid():
         assert result.tree.q[result.path[switch[0]], 0] < 0.002
     nowhere = TRRTStar(double_motion_valid, double_state_valid, 2, settings, rest_valid=near_goal)
     assert not nowhere.plan(np.zeros(3), goal).found
+
+
+def test_generic_core_steers_into_what_the_labels_can_do():
+    """The same labels with a ``steer`` that rotates a direction into each label's
+    15-degree wedge. Extending only towards the goal (goal_bias 1), straight steps at 45
+    degrees never start; steered ones reach it, and every edge of the path is still one
+    that motion_valid accepts."""
+    cone = math.tan(math.radians(15))
+
+    def motion_valid(q, dq):
+        dq = np.atleast_2d(dq)
+        along_x = (dq[:, 0] > 0) & (np.abs(dq[:, 1]) <= cone * dq[:, 0] + 1e-15)
+        along_z = (dq[:, 1] > 0) & (np.abs(dq[:, 0]) <= cone * dq[:, 1] + 1e-15)
+        return np.stack([along_x, along_z], axis=1)
+
+    def steer(q, direction):
+        a = math.atan2(direction[1], direction[0])
+        out = np.full((2, 3), np.nan)
+        for label, axis in enumerate((0.0, math.pi / 2)):
+            off = (a - axis + math.pi) % (2 * math.pi) - math.pi
+            if abs(off) < math.pi / 2:
+                b = axis + max(-math.radians(15), min(math.radians(15), off))
+                out[label] = [1e-3 * math.cos(b), 1e-3 * math.sin(b), 0.0]
+        return out
+
+    settings = TRRTSettings(
+        rho=0.01,
+        max_switch_overs=99,
+        bounds_low=(0.0, 0.0, 0.0),
+        bounds_high=(0.01, 0.01, 0.0),
+        max_iterations=200,
+        time_limit=10.0,
+        goal_bias=1.0,
+    )
+
+    def valid(q):
+        return np.all((q >= -0.001) & (q <= 0.011), axis=1)
+
+    goal = np.array([0.01, 0.01, 0.0])
+    straight = TRRTStar(motion_valid, valid, 2, settings).plan(np.zeros(3), goal)
+    assert not straight.found and straight.tree.size == 1
+    result = TRRTStar(motion_valid, valid, 2, settings, steer=steer).plan(np.zeros(3), goal)
+    assert result.found and result.stats["steered"] > 0
+    q = result.tree.q[result.path]
+    for a, b, label in zip(q[:-1], q[1:], result.labels[1:], strict=True):
+        n = max(1, math.ceil(np.linalg.norm(b - a) / 1e-3 - 1e-9))
+        assert motion_valid(np.repeat(a[None], n, 0), np.repeat(((b - a) / n)[None], n, 0))[
+            :, label
+        ].all()
 
 
 def test_cli_plan_writes_a_plan_and_reports(tmp_path):
