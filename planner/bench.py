@@ -41,6 +41,9 @@ class Trial:
     iterations: int
     pushers: str
     replay: dict | None = None
+    replay_gap: dict | None = None
+    """The replay with break-before-make switch-overs (the same as ``replay`` when the
+    plan has none)."""
 
 
 @dataclass
@@ -72,12 +75,26 @@ class Row:
             "strategies": sorted({t.pushers for t in found}),
             "per_trial": [asdict(t) for t in self.trials],
         }
-        replays = [t.replay for t in self.trials if t.replay is not None]
-        if replays:
-            out["replay_passed"] = sum(r.get("verdict") == "passed" for r in replays)
-            out["replay_marginal"] = sum(r.get("verdict") == "marginal" for r in replays)
-            out["replay_failed"] = sum(r.get("verdict") == "failed" for r in replays)
+        out.update(replay_counts([t.replay for t in self.trials], "replay"))
+        out.update(replay_counts([t.replay_gap for t in self.trials], "replay_gap"))
         return out
+
+
+def replay_counts(replays: list[dict | None], key: str) -> dict:
+    """Verdict counts and the largest grasp-alone drifts (mm, deg) over a row's replays."""
+    replays = [r for r in replays if r is not None]
+    if not replays:
+        return {}
+    out = {f"{key}_{v}": sum(r.get("verdict") == v for r in replays) for v in VERDICTS}
+    for drift in ("release_drift", "gap_drift"):
+        seen = [r[drift] for r in replays if r.get(drift) is not None]
+        out[f"{key}_max_{drift}"] = (
+            [max(d[0] for d in seen), max(d[1] for d in seen)] if seen else None
+        )
+    return out
+
+
+VERDICTS = ("passed", "marginal", "failed")
 
 
 def run_trial(scenario: Scenario, model: StablePushModel, seed: int) -> tuple[Trial, Plan]:
@@ -114,9 +131,9 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.trials < 1:
         print("prepush bench: error: --trials must be at least 1", file=sys.stderr)
         return 2
-    replay_summary = None
+    verify = None
     if args.verify:
-        from planner.replay import replay_summary
+        verify = verify_trial
     rows: list[Row] = []
     total = len(names) * args.trials
     done = 0
@@ -132,8 +149,8 @@ def run_bench(args: argparse.Namespace) -> int:
         for seed in range(args.trials):
             _progress(done, total, f"{name} seed {seed}")
             trial, plan = run_trial(scenario, model, seed)
-            if replay_summary is not None:
-                trial.replay = replay_summary(plan)
+            if verify is not None:
+                trial.replay, trial.replay_gap = verify(plan)
             row.trials.append(trial)
             done += 1
         rows.append(row)
@@ -148,7 +165,23 @@ def run_bench(args: argparse.Namespace) -> int:
         doc = {"regrasps": [r.summary() for r in rows], "peak_rss_mb": peak_rss_mb}
         with open(args.json, "w") as f:
             json.dump(doc, f, indent=1)
-    return 0 if all(r.success_rate == 1.0 for r in rows) else 1
+    replays_ok = all(
+        t.replay is None or (t.replay["passed"] and t.replay_gap["passed"])
+        for r in rows
+        for t in r.trials
+    )
+    return 0 if all(r.success_rate == 1.0 for r in rows) and replays_ok else 1
+
+
+def verify_trial(plan: Plan) -> tuple[dict, dict]:
+    """``--verify``: the replay as planned (hand-overs in one step) and with
+    break-before-make switch-overs, both ending with the release."""
+    from planner.replay import ReplaySettings, replay_summary
+
+    make = replay_summary(plan)
+    if not plan.found or plan.switch_overs == 0:
+        return make, make
+    return make, replay_summary(plan, ReplaySettings(switch="gap"))
 
 
 def format_table(rows: list[Row], verify: bool = False) -> str:
@@ -157,7 +190,9 @@ def format_table(rows: list[Row], verify: bool = False) -> str:
         f"{'max':>9s} {'paper':>7s} {'speed-up':>8s} {'switch':>6s} {'nodes':>6s}"
     )
     if verify:
-        head += f"  {'replay (pass/marginal/fail)':>28s}"
+        head += (
+            f"  {'replay p/m/f':>12s} {'release drift':>15s} {'gap p/m/f':>9s} {'gap drift':>15s}"
+        )
     lines = [head, "-" * len(head)]
     for row in rows:
         s = row.summary()
@@ -172,6 +207,22 @@ def format_table(rows: list[Row], verify: bool = False) -> str:
             f"{ratio:>8s} {sw:>6s} {s['median_tree_size']:6.0f}"
         )
         if verify:
-            line += f"  {s['replay_passed']:>12d}/{s['replay_marginal']}/{s['replay_failed']}"
+            line += "  " + verify_cells(s)
         lines.append(line)
     return "\n".join(lines)
+
+
+def verify_cells(s: dict) -> str:
+    """The ``--verify`` columns of one row: verdict counts as planned and with gaps, and
+    the largest grasp-alone drift after release and in the gaps (mm/deg)."""
+
+    def counts(key: str) -> str:
+        return "/".join(str(s.get(f"{key}_{v}", 0)) for v in VERDICTS)
+
+    def drift(d) -> str:
+        return "-" if d is None else f"{d[0]:.3f}/{d[1]:.3f}"
+
+    return (
+        f"{counts('replay'):>12s} {drift(s.get('replay_max_release_drift')):>15s} "
+        f"{counts('replay_gap'):>9s} {drift(s.get('replay_gap_max_gap_drift')):>15s}"
+    )

@@ -116,6 +116,42 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return verify_main(args)
 
 
+def add_replay_arguments(p: argparse.ArgumentParser) -> None:
+    """How the replay treats switch-overs, the release and the finger pads."""
+    from planner.replay.run import PAD_MODES, SWITCH_MODES, ReplaySettings
+
+    d = ReplaySettings()
+    p.add_argument(
+        "--switch",
+        choices=SWITCH_MODES,
+        default=d.switch,
+        help="make: the next pusher takes over in the same instant (default); "
+        "gap: break before make, the grasp alone holds the object for --gap seconds",
+    )
+    p.add_argument("--gap", type=float, default=d.gap, metavar="S", help=f"default {d.gap}")
+    p.add_argument(
+        "--release",
+        type=float,
+        default=d.release,
+        metavar="S",
+        help=f"grasp-alone hold after the last push (default {d.release}; 0: none)",
+    )
+    p.add_argument(
+        "--pads",
+        choices=PAD_MODES,
+        default=d.pads,
+        help="finger pads: the scenario's discretisation (default) or a dense physical pad",
+    )
+    p.add_argument(
+        "--drift-tolerance",
+        nargs=2,
+        type=float,
+        metavar=("MM", "DEG"),
+        default=(d.drift_tolerance * 1e3, math.degrees(d.drift_angle_tolerance)),
+        help="largest drift while the grasp alone holds the object (default %(default)s)",
+    )
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     try:
         from server.main import serve
@@ -237,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("verify", help="replay a plan in MuJoCo and compare")
     p.add_argument("plan", help="PLAN.json written by prepush plan --out")
     p.add_argument("--json", action="store_true")
+    add_replay_arguments(p)
     p.set_defaults(func=cmd_verify)
 
     p = sub.add_parser("serve", help="REST API and live 3D scene")

@@ -1,4 +1,9 @@
-"""Independent replay of plans in MuJoCo (``prepush verify``): real MuJoCo, short plans."""
+"""Independent replay of plans in MuJoCo (``prepush verify``): real MuJoCo, short plans.
+
+The scenarios are built here, with the numbers of the paper's square prism (Table I) and
+the finger and pusher parameters the built-ins used when these tests were written, so that
+a re-derived built-in does not change what the tests test.
+"""
 
 from __future__ import annotations
 
@@ -23,11 +28,66 @@ from planner.replay import (
     replay_plan,
 )
 from planner.replay.run import PushProfile
-from planner.scenario import Scenario, load_scenario
+from planner.scenario import Scenario, parse_scenario
 
 mujoco = pytest.importorskip("mujoco")
 
+G = 9.81
+MASS = 0.202  # kg: the Al 6061 square prism, 100 x 25 x 25 mm
+HALF_L, HALF_H = 0.05, 0.0125
+RADIUS, GRIP, MU_F = 0.006, 9.0, 0.5  # finger patch radius (m), grip per finger (N), friction
+
+
+def prism(
+    pusher_friction: float = 0.6, start=(0.0, 0.0, 0.0), goal=(0.02, 0.0, 0.0), **fingers
+) -> Scenario:
+    """The square prism in the grasp, COM at the object origin, with left, right and
+    bottom line pushers."""
+    x, z = HALF_L, HALF_H
+    pushers = {
+        "left": [[-x, -z], [-x, z]],
+        "right": [[x, -z], [x, z]],
+        "bottom": [[-0.02, -z], [0.02, -z]],
+    }
+    return parse_scenario(
+        {
+            "name": "test-square-prism",
+            "object": {
+                "profile": [[-x, -z], [x, -z], [x, z], [-x, z]],
+                "thickness": 0.025,
+                "mass": MASS,
+            },
+            "fingers": {
+                "center": [0, 0],
+                "radius": RADIUS,
+                "grip_force": GRIP,
+                "friction": MU_F,
+                **fingers,
+            },
+            "pushers": [
+                {"name": n, "segment": seg, "friction": pusher_friction}
+                for n, seg in pushers.items()
+            ],
+            "start": list(start),
+            "goal": list(goal),
+            "planner": {"max_switch_overs": 1, "margin": 0.15},
+        }
+    )
+
+
+def previous_builtin(name: str) -> Scenario:
+    """The three scenarios the replay's fixes were found on (the previous built-ins)."""
+    return {
+        SQUARE: lambda: prism(0.6),
+        LOW: lambda: prism(0.2),
+        PIVOT: lambda: prism(0.6, goal=(0, 0, math.pi / 2), grip_force=30.0, friction=0.8, rings=1),
+    }[name]()
+
+
 SQUARE = "square-prism-offset-high-friction"
+LOW = "square-prism-offset-low-friction"
+PIVOT = "square-prism-pivot"
+NO_RELEASE = ReplaySettings(release=0.0)
 
 
 def straight_plan(scenario: Scenario, pusher: str, end, steps: int) -> Plan:
@@ -66,7 +126,7 @@ def with_pushers(scenario: Scenario, **changes) -> Scenario:
 
 @pytest.fixture(scope="module")
 def square() -> Scenario:
-    return load_scenario(SQUARE)
+    return previous_builtin(SQUARE)
 
 
 @pytest.fixture(scope="module")
@@ -146,14 +206,14 @@ def test_stable_side_push_passes(side_push_report):
 
 
 def square_weight() -> float:
-    s = load_scenario(SQUARE)
+    s = previous_builtin(SQUARE)
     return s.mass * s.spec.gravity
 
 
 def test_pusher_friction_far_below_need_fails_by_slip(square):
     weak = with_pushers(square, friction=0.1)  # the side push needs about 0.22
     assert StablePushModel(weak).check(weak.start, [1e-3, 0, 0]).pushers[0].margin < 0
-    r = replay_plan(straight_plan(weak, "left", (0.008, 0.0, 0.0), 8))
+    r = replay_plan(straight_plan(weak, "left", (0.008, 0.0, 0.0), 8), NO_RELEASE)
     assert not r.passed and r.verdict == "failed"
     assert "slipped" in r.pushes[0].reason and "push 1 (left)" in r.reason
     assert r.max_pusher_slip_m > 1e-3
@@ -170,7 +230,7 @@ def test_line_pusher_that_cannot_balance_the_torque_fails(square):
     )
     check = StablePushModel(short).check(short.start, [1e-3, 0, 0])
     assert not check.stable
-    r = replay_plan(straight_plan(short, "top-left", (0.006, 0.0, 0.0), 6))
+    r = replay_plan(straight_plan(short, "top-left", (0.006, 0.0, 0.0), 6), NO_RELEASE)
     assert not r.passed
     assert r.final_error["angle_rad"] > math.radians(0.5)
     assert "off the plan" in r.reason
@@ -187,14 +247,18 @@ def test_gravity_hold_threshold_matches_closed_form(square):
 
 def test_close_to_the_friction_boundary_is_marginal(side_push):
     # The side push spares 63% of the pusher friction; asking for 70% makes it marginal.
-    r = replay_plan(side_push, ReplaySettings(marginal_margin=0.7))
+    r = replay_plan(side_push, ReplaySettings(marginal_margin=0.7, release=0.0))
     assert r.passed and r.verdict == "marginal"
     assert "spares only" in r.reason
     assert r.to_dict()["verdict"] == "marginal"
 
 
 def test_a_planned_regrasp_replays():
-    scenario = load_scenario(SQUARE).with_changes(planner={"seed": 1, "time_limit": 2.0})
+    # A goal the grasp holds alone: |f|/f_max + |tau|/tau_max = 0.22 + 0.55 < 1 (see
+    # test_a_grasp_that_holds_passes_release), so the release passes too.
+    scenario = prism(0.6, goal=(0.01, 0.0, 0.0)).with_changes(
+        planner={"seed": 1, "time_limit": 2.0}
+    )
     plan = plan_regrasp(scenario)
     assert plan.found
     r = replay_plan(plan)
@@ -207,15 +271,16 @@ def test_a_planned_regrasp_replays():
 def test_verify_command_json_and_exit_status(tmp_path, capsys, square):
     path = tmp_path / "plan.json"
     straight_plan(square, "left", (0.004, 0.0, 0.0), 4).save(path)
-    assert main(["verify", str(path), "--json"]) == 0
+    assert main(["verify", str(path), "--json", "--release", "0.2"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["passed"] is True
+    assert out["release"]["passed"] is True and out["release"]["duration_s"] == pytest.approx(0.2)
     assert set(out["final_error"]) == {"position_m", "angle_rad"}
     assert len(out["pushes"]) == 1 and out["pushes"][0]["pusher"] == "left"
 
     weak = tmp_path / "weak.json"
     straight_plan(with_pushers(square, friction=0.1), "left", (0.004, 0.0, 0.0), 4).save(weak)
-    assert main(["verify", str(weak)]) == 1
+    assert main(["verify", str(weak), "--release", "0"]) == 1
     text = capsys.readouterr().out
     assert "FAILED" in text and "slipped" in text
 
@@ -261,13 +326,13 @@ def test_bench_summary(square):
 
     none = Plan(scenario=square.spec, start=(0, 0, 0), goal=(0.02, 0, 0), found=False)
     assert replay_summary(none)["verdict"] == "none"
-    s = replay_summary(straight_plan(square, "left", (0.003, 0.0, 0.0), 3))
+    s = replay_summary(
+        straight_plan(square, "left", (0.003, 0.0, 0.0), 3), ReplaySettings(release=0.2)
+    )
     assert s["verdict"] == "passed" and s["cell"].startswith("pass ")
     assert s["final_error_mm"] < 0.5 and s["max_slip_mm"] < 0.05
-
-
-LOW = "square-prism-offset-low-friction"
-PIVOT = "square-prism-pivot"
+    assert s["release_drift"][0] < 0.02 and s["release_drift"][1] < 0.02  # mm, deg
+    assert s["gap_drift"] is None and s["switch"] == "make" and "release" in s["cell"]
 
 
 def settled_push_contacts(scenario: Scenario, pusher: str, **options):
@@ -311,7 +376,7 @@ def test_every_pusher_friction_direction_can_move():
     # friction directions; MuJoCo's noslip QCQP (det < 1e-10) then zeroes that contact's
     # friction whenever it reaches the cone, and a low-friction pusher slips. The pushers'
     # Y joint gives that direction mobility.
-    scenario = load_scenario(LOW)
+    scenario = previous_builtin(LOW)
     rm, data, rows = settled_push_contacts(scenario, "left")
     assert len(rows) == 5
     assert friction_mobility(rm, data, rows).min() > 1e-5
@@ -321,14 +386,14 @@ def test_every_pusher_friction_direction_can_move():
 
 def diagonal_low_friction_push() -> Plan:
     """The low-friction plan's first push, shortened: right and ~12 deg down, turning."""
-    scenario = load_scenario(LOW)
+    scenario = previous_builtin(LOW)
     end = (0.00782, -0.00164, 0.01252)  # 8 of the plan's 1 mm steps
     return straight_plan(scenario, "left", end, 8)
 
 
 def test_low_friction_diagonal_push_does_not_slip():
     plan = diagonal_low_friction_push()
-    r = replay_plan(plan)
+    r = replay_plan(plan, NO_RELEASE)
     (push,) = r.pushes
     assert push.min_margin > 0.6  # the pusher needs < 40% of its friction
     assert r.passed, r.reason
@@ -352,13 +417,174 @@ def test_pivot_about_the_sticking_centre_point_holds():
     # sticking friction (paper IV-E). MuJoCo's sticking contacts creep at v = R f / b
     # unless the noslip pass converges; unconverged (10 sweeps, tolerance 1e-6) this
     # slipped 0.48 mm in the first 0.4 rad.
-    scenario = load_scenario(PIVOT)
+    scenario = previous_builtin(PIVOT)
     plan = straight_plan(scenario, "right", (0.0, 0.0, 0.4), 12)
     model = StablePushModel(scenario)
     q = np.asarray(plan.pushes[0].poses)
     checks = [model.check(q[j], q[j + 1] - q[j]) for j in range(len(q) - 1)]
     assert all(c.sticking.sum() == 1 and c.pushers[1].stable for c in checks)
-    r = replay_plan(plan)
+    r = replay_plan(plan, NO_RELEASE)
     assert r.passed, r.reason
     assert r.max_pusher_slip_m < 5e-5
     assert r.final_error["angle_rad"] < math.radians(0.1)
+
+
+# --- What a robot does: release, break-before-make switch-overs, a dense pad -------------
+#
+# Closed forms, derived here: two uniform-pressure discs of radius R, each pressed with F,
+# friction mu, transmit at most the force F_MAX = 2 mu F (every point sliding the same
+# way) and at most the torque TAU_MAX = 2 * (2/3) mu F R about the patch centre (every
+# point sliding on its circle; a uniform disc's mean radius is 2R/3). Their set of
+# transmittable (force, torque) is convex, so it contains the diamond
+# |f| / F_MAX + |tau| / TAU_MAX <= 1: a grasp whose gravity load is inside it holds. A
+# torque above TAU_MAX cannot be held whatever the force.
+F_MAX = 2 * MU_F * GRIP  # 9 N
+TAU_MAX = 2 * (2 / 3) * MU_F * GRIP * RADIUS  # 0.036 N m
+
+
+def gravity_load(offset: float) -> tuple[float, float]:
+    """(force, torque about the patch centre) of the weight with the COM ``offset`` m
+    to the side of the finger centre."""
+    return MASS * G, MASS * G * offset
+
+
+def holds_surely(offset: float) -> bool:
+    f, tau = gravity_load(offset)
+    return f / F_MAX + tau / TAU_MAX <= 1.0
+
+
+def cannot_hold(offset: float) -> bool:
+    return gravity_load(offset)[1] > TAU_MAX
+
+
+def test_a_grasp_that_holds_passes_release(side_push_report):
+    # The side push ends with the fingers 8 mm from the COM: 0.22 + 0.44 = 0.66 <= 1.
+    assert holds_surely(0.008)
+    rel = side_push_report.release
+    assert rel is not None and rel.where == "release" and rel.pusher == "left"
+    assert rel.passed and rel.grasp_kept, rel.reason
+    assert rel.duration_s == pytest.approx(1.0, abs=1e-3)
+    assert rel.drift["position_m"] < 2e-5 and rel.drift["angle_rad"] < math.radians(0.02)
+    assert side_push_report.to_dict()["release"]["passed"] is True
+
+
+def test_a_grasp_that_cannot_hold_fails_on_release():
+    # Fingers end 20 mm from the COM: 0.202 * 9.81 * 0.020 = 0.0396 N m > 0.036 N m.
+    assert cannot_hold(0.020) and not cannot_hold(0.016)
+    plan = straight_plan(prism(0.6, start=(0.016, 0.0, 0.0)), "left", (0.020, 0.0, 0.0), 4)
+    r = replay_plan(plan, ReplaySettings(release=0.5))
+    (push,) = r.pushes
+    assert push.passed, push.reason  # the push itself is fine: the pusher held the object
+    assert r.release is not None and not r.release.passed
+    assert not r.passed and r.verdict == "failed"
+    assert "release (left withdrawn): the grasp alone let the object drift" in r.reason
+    # The prism swings about the fingers: degrees, not the contacts' micrometres.
+    assert r.release.drift["angle_rad"] > math.radians(5.0)
+    assert r.release.drift["position_m"] > 1e-3
+
+
+def two_push_plan(scenario: Scenario, switch_x: float, end_x: float, steps: int = 6) -> Plan:
+    """Left pusher from the start to x = switch_x, then the right one back to end_x."""
+    first = straight_plan(scenario, "left", (switch_x, 0.0, 0.0), steps)
+    back = straight_plan(
+        scenario.with_changes(start=[switch_x, 0.0, 0.0]), "right", (end_x, 0.0, 0.0), steps
+    )
+    return first.model_copy(
+        update={
+            "pushes": [*first.pushes, *back.pushes],
+            "switch_overs": 1,
+            "goal": back.goal,
+            "final_pose": back.final_pose,
+        }
+    )
+
+
+def test_a_switch_over_at_an_unholdable_pose_fails_with_gap(tmp_path, capsys):
+    # Left pushes the fingers out to 20 mm from the COM, where the grasp cannot hold
+    # alone; right pushes them back to 16 mm. Handed over in one step, the plan passes;
+    # break before make, the prism swings in the gap.
+    assert cannot_hold(0.020)
+    plan = two_push_plan(prism(0.6, start=(0.016, 0.0, 0.0)), 0.020, 0.016, steps=4)
+    make = replay_plan(plan, NO_RELEASE)
+    assert make.passed and make.settings.switch == "make" and not make.gaps, make.reason
+    path = tmp_path / "plan.json"
+    plan.save(path)
+    assert main(["verify", str(path), "--switch", "gap", "--gap", "0.3", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["passed"] is False and out["verdict"] == "failed"
+    (gap,) = out["gaps"]
+    assert gap["where"] == "switch-over 1" and gap["pusher"] == "left"
+    assert gap["next_pusher"] == "right" and gap["passed"] is False
+    assert gap["duration_s"] == pytest.approx(0.3, abs=1e-3)
+    assert gap["drift"]["angle_rad"] > math.radians(2.0)
+    assert "switch-over 1 (left withdrawn)" in out["reason"]
+    assert len(out["pushes"]) == 1  # the replay stops: the rest starts off the plan
+    assert out["release"] is None
+
+
+def test_a_switch_over_at_a_holdable_pose_passes_with_gap():
+    # Switch at 6 mm (0.22 + 0.33 <= 1), end at 2 mm: the grasp holds in the gap, the
+    # right pusher arrives from 1 mm away and the plan replays as planned.
+    assert holds_surely(0.006)
+    plan = two_push_plan(prism(0.6), 0.006, 0.002)
+    r = replay_plan(plan, ReplaySettings(switch="gap", gap=0.2, release=0.2))
+    assert r.passed, r.reason
+    (gap,) = r.gaps
+    assert gap.passed and gap.pusher == "left" and gap.next_pusher == "right"
+    assert gap.drift["position_m"] < 2e-5 and gap.drift["angle_rad"] < math.radians(0.02)
+    assert [p.pusher for p in r.pushes] == ["left", "right"]
+    assert all(p.max_slip_m < 5e-5 for p in r.pushes)
+    assert r.final_error["position_m"] < 5e-4 and r.release.passed
+
+
+def test_dense_pad_is_the_physical_pad_whatever_the_discretisation():
+    from planner.replay.model import DENSE_PAD_SPHERES, pad_layout
+
+    coarse, fine = prism(rings=1).spec.fingers, prism(rings=4).spec.fingers
+    pts, groups = pad_layout(coarse, "dense")
+    np.testing.assert_array_equal(pts, pad_layout(fine, "dense")[0])
+    assert len(pts) == DENSE_PAD_SPHERES >= 40
+    assert sorted(k for g in groups for k in g) == list(range(len(pts)))
+    r = np.hypot(*pts.T)
+    assert r.max() < RADIUS and r.min() > 0.05 * RADIUS  # no centre point
+    # Uniform pressure over the disc: the mean radius of a uniform disc is 2R/3 (pure
+    # torque) and its pressure centre is its centre (pure force).
+    assert r.mean() == pytest.approx(2 * RADIUS / 3, rel=2e-3)
+    np.testing.assert_allclose(pts.mean(axis=0), 0.0, atol=0.01 * RADIUS)
+    assert len(pad_layout(coarse, "scenario")[0]) == 7
+
+
+def test_dense_pad_holds_the_closed_form_force_and_torque():
+    from planner.replay import torque_hold_threshold
+
+    scenario = prism()
+    force = gravity_hold_threshold(scenario, pads="dense", rel_tol=0.02)
+    assert force.closed_form == pytest.approx(MASS * G / (2 * MU_F))  # m g <= 2 mu F
+    assert force.ratio == pytest.approx(1.0, abs=0.03)
+    torque = torque_hold_threshold(scenario, pads="dense", rel_tol=0.02)
+    assert torque.closed_form == pytest.approx(TAU_MAX)
+    assert torque.ratio == pytest.approx(1.0, abs=0.03)
+
+
+def test_the_pivot_slips_on_a_dense_pad():
+    # The pivot sticks through the centre point that carries 1/7 of the grip; a real pad
+    # has no such point, and the same push slips (the issue: 3.7 mm / 5.1 deg over 90 deg).
+    plan = straight_plan(previous_builtin(PIVOT), "right", (0.0, 0.0, 0.4), 12)
+    r = replay_plan(plan, ReplaySettings(pads="dense", release=0.0))
+    assert not r.passed
+    assert r.max_pusher_slip_m > 2e-4
+
+
+def test_replay_settings_refuse_nonsense(tmp_path, capsys, side_push):
+    with pytest.raises(ValueError, match="switch"):
+        ReplaySettings(switch="both")
+    with pytest.raises(ValueError, match="pads"):
+        ReplaySettings(pads="foam")
+    with pytest.raises(ValueError, match="release"):
+        ReplaySettings(release=-1.0)
+    path = tmp_path / "plan.json"
+    side_push.save(path)
+    assert main(["verify", str(path), "--drift-tolerance", "0", "1"]) == 2
+    assert "--drift-tolerance" in capsys.readouterr().err
+    assert main(["verify", str(path), "--gap", "-1"]) == 2
+    assert "gap" in capsys.readouterr().err

@@ -6,9 +6,10 @@ and physical numbers only, so that the replay is an independent check.
 - The object moves in the grasp plane on slide joints along X and Z and a hinge about +Y,
   so its three joint positions are exactly ``q = (x, z, theta)`` (DESIGN.md §1).
 - Each finger pad is an array of small spheres at the scenario's finger points (a centre
-  point and rings of equal-area points; ``finger_spheres=n`` gives a uniform-area
-  sunflower spiral of n instead), so the normal pressure is uniform and the torsional
-  friction of the patch comes out right. By default (``independent_pads``) every sphere
+  point and rings of equal-area points; ``pads="dense"`` gives the physical pad instead,
+  many spheres spread uniformly over the disc, see :func:`pad_layout`), so the normal
+  pressure is uniform and the torsional friction of the patch comes out right. By
+  default (``independent_pads``) every sphere
   rides on its own Y slide joint, squeezed by its own constant-force motor with its
   share ``grip/n`` of the grip force and damped: MuJoCo's convex contact model pushes
   sliding contacts apart a little, so a force-driven pad bounces; one rigid pad bounces
@@ -65,7 +66,18 @@ OPTIONS = {
     "integrator": "implicitfast",
     "jacobian": "sparse",  # 50 dofs with the independent pads: sparse is ~5x faster
 }
-FINGER_SPHERES = 19
+DENSE_PAD_SPHERES = 48  # per finger: their mean radius is 2R/3 to 1e-4
+DENSE_PAD_GROUPS = 16
+# The dense pad's solver. The noslip pass costs ~(friction rows x constraint rows) per
+# sweep on a fully coupled contact set, ~6x the scenario pads' at 48 spheres a finger, and
+# 100 sweeps would make it ~50 s per simulated second here. A stiffer soft friction does
+# most of noslip's work instead: a sticking contact creeps at v = R f / b with R the
+# friction regulariser, which impratio divides (a grasp near its hold limit, 1 s, no
+# noslip: 0.24 mm of creep at impratio 10, 0.033 mm at 100, 0.006 mm at 300); ten noslip
+# sweeps then stop the pushers' creep (they carry ~30x a pad sphere's friction: 0.76 mm of
+# slip over a side push without noslip). The same pivot slips alike with 100 sweeps at
+# impratio 10 (0.32 mm / 0.98 deg) and with this setting (0.32 mm / 1.06 deg).
+DENSE_PAD_OPTIONS = {"noslip_iterations": "10", "impratio": "300"}
 FINGER_SPHERE_RADIUS = 5e-4
 FINGER_MASS = 0.05  # kg
 FINGER_DAMPING = 20.0  # N s/m along Y
@@ -78,18 +90,45 @@ PARK = np.array([0.0, 1.0, 0.0])  # where idle pushers wait: 1 m above the grasp
 MIN_FRICTION = 1e-5  # MuJoCo's smallest friction coefficient
 
 
-def sunflower(center: Array, radius: float, n: int) -> Array:
-    """n points on a uniform-area spiral over the disc: point k >= 1 sits at the median
-    radius of its own 1/n share of the area, turned by the golden angle from the previous
-    one; point 0 is the centre itself (its share is the central disc). A point exactly at
-    the centre is what sticks when the patch pivots about it (paper §IV-E): a real patch
-    has a small elastic stick zone there, a rigid point array only has it if a point is
-    there."""
+def sunflower(center: Array, radius: float, n: int, *, centre_point: bool = True) -> Array:
+    """n points on a uniform-area spiral over the disc: point k sits at the median radius
+    of its own 1/n share of the area, turned by the golden angle from the previous one.
+    With ``centre_point`` point 0 sits at the centre itself: a point exactly there is what
+    sticks when the patch pivots about it (paper §IV-E); a real patch has no point carrying
+    a finite share of the grip, so the dense pad goes without."""
     k = np.arange(n)
     r = radius * np.sqrt((k + 0.5) / n)
-    r[0] = 0.0
+    if centre_point:
+        r[0] = 0.0
     a = k * math.pi * (3.0 - math.sqrt(5.0))
     return np.asarray(center, dtype=float) + np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+
+
+def pad_layout(fingers, pads: str, independent: bool = True) -> tuple[Array, list[list[int]]]:
+    """Where one finger's contact spheres sit (``(n, 2)``, gripper frame) and how they are
+    grouped onto Y joints (each group one body, one motor: equal penetration, so equal
+    normal force for every sphere of a group).
+
+    - ``"scenario"``: the scenario's own discretisation of the patch (a centre point and
+      its rings, :func:`planner.mechanics.contacts.disc_points`), one joint per sphere
+      (one joint in all unless ``independent``). The layout is then part of the
+      scenario, like a pusher's points: how much grip the centre point carries decides
+      whether a pivot can stick.
+    - ``"dense"``: the physical pad, whatever the scenario's discretisation:
+      ``DENSE_PAD_SPHERES`` spheres on a uniform-area spiral without a centre point, on
+      ``DENSE_PAD_GROUPS`` joints (and ``DENSE_PAD_OPTIONS`` for the solver); sphere k
+      rides on joint ``k mod G``, so every group is itself spread over the whole disc and
+      a group's bounce leaves the pressure uniform on average."""
+    centre = np.asarray(fingers.center, dtype=float)
+    if pads == "scenario":
+        pts = disc_points(centre, fingers.radius, fingers.rings)
+        n = len(pts)
+        return pts, ([[k] for k in range(n)] if independent else [list(range(n))])
+    if pads == "dense":
+        n, g = DENSE_PAD_SPHERES, DENSE_PAD_GROUPS
+        pts = sunflower(centre, fingers.radius, n, centre_point=False)
+        return pts, [list(range(j, n, g)) for j in range(g)]
+    raise ValueError(f"pads must be 'scenario' or 'dense', not {pads!r}")
 
 
 @dataclass(frozen=True)
@@ -216,7 +255,7 @@ def model_xml(
     scenario: Scenario,
     *,
     with_pushers: bool = True,
-    finger_spheres: int | None = None,
+    pads: str = "scenario",
     finger_mass: float = FINGER_MASS,
     finger_damping: float = FINGER_DAMPING,
     independent_pads: bool = True,
@@ -228,7 +267,8 @@ def model_xml(
     obj, fing = spec.object, spec.fingers
     half_t = 0.5 * obj.thickness
     lo, hi = scenario.profile.min(axis=0), scenario.profile.max(axis=0)
-    options = _attrs(timestep=timestep, gravity=_vec(0, 0, -spec.gravity), **OPTIONS)
+    solver = {**OPTIONS, **(DENSE_PAD_OPTIONS if pads == "dense" else {})}
+    options = _attrs(timestep=timestep, gravity=_vec(0, 0, -spec.gravity), **solver)
     body = [
         '<body name="object">',
         _planar_joints("object"),
@@ -263,25 +303,17 @@ def model_xml(
     body.append("</body>")
 
     pairs = []
-    if finger_spheres is None:
-        # The scenario's own discretisation of the patch (a centre point and its rings):
-        # the contact *layout* is part of the scenario, like a pusher's points, and how
-        # much of the grip the centre point carries decides whether a pivot can stick.
-        pad_pts = disc_points(np.asarray(fing.center, dtype=float), fing.radius, fing.rings)
-        finger_spheres = len(pad_pts)
-    else:
-        pad_pts = sunflower(np.asarray(fing.center), fing.radius, finger_spheres)
+    pad_pts, groups = pad_layout(fing, pads, independent_pads)
+    n_pad = len(pad_pts)
+    independent = len(groups) > 1
     r = FINGER_SPHERE_RADIUS
     actuators = []
     for side, sign in (("left", -1.0), ("right", 1.0)):
-        groups = (
-            [[k] for k in range(finger_spheres)] if independent_pads else [range(finger_spheres)]
-        )
         for g, members in enumerate(groups):
-            share = len(members) / finger_spheres
+            share = len(members) / n_pad
             # Detuned masses: identical pads would bounce in step (see module docstring).
-            detune = 1.0 + 0.3 * math.sin(2.399963 * (g + 1)) if independent_pads else 1.0
-            name = f"finger_{side}" if not independent_pads else f"finger_{side}_{g}"
+            detune = 1.0 + 0.3 * math.sin(2.399963 * (g + 1)) if independent else 1.0
+            name = f"finger_{side}_{g}" if independent else f"finger_{side}"
             body.append(f'<body name="{name}" pos="{_vec(0, sign * half_t, 0)}">')
             body.append(
                 f"<joint {_attrs(name=name, type='slide', axis=_vec(0, -sign, 0))} "

@@ -7,9 +7,30 @@ of a push (``poses[j] -> poses[j+1]``) takes ``step_duration`` seconds (the scen
 ``ramp`` seconds, so no step sees an impulsive acceleration. Before the first push the grip
 settles for ``settle`` seconds (the object held at the start pose for the first half while
 the finger forces build up, then free); after each push the pusher dwells at the end pose
-for ``dwell`` seconds before the pose error is measured, then it is parked and the next
-pusher engages at the next push's first pose. The pushers follow the plan open loop (the
-plan's gripper-frame path), exactly as a robot executing the plan would.
+for ``dwell`` seconds before the pose error is measured. The pushers follow the plan open
+loop (the plan's gripper-frame path), exactly as a robot executing the plan would.
+
+What happens between pushes, and after the last one, is what a robot does too:
+
+- **switch-over**, ``switch="make"`` (the default): the next pusher takes over at the next
+  push's first pose in the same control step as the previous one leaves (a hand-over with
+  no instant where the grasp holds alone: the schedule the plan is written for).
+  ``switch="gap"``: break before make. The previous pusher backs off ``clearance`` along
+  its outward normal in ``withdraw`` seconds and leaves; the grasp alone holds the object
+  for ``gap`` seconds (counted from the start of the withdrawal); the next pusher then
+  arrives from ``clearance`` outside the next push's first pose in ``withdraw`` seconds.
+  The drift of the object while the grasp held it alone is reported, and a drift beyond
+  ``drift_tolerance`` / ``drift_angle_tolerance`` fails the plan (the replay stops there:
+  the rest of the plan starts from a pose it was not planned for).
+- **release**: after the last push the pusher withdraws the same way and the grasp alone
+  holds the object for ``release`` seconds; the drift is reported and judged by the same
+  tolerances (``release=0`` skips it).
+
+The drift is the largest pose change, from the moment the pusher starts to withdraw, over
+the grasp-alone window. The default tolerances, 0.2 mm and 0.2 deg, sit far from both
+sides: a grasp that holds drifts by a few micrometres and thousandths of a degree in this
+model (the contacts' softness and their withdrawal transient), one that cannot hold swings
+by millimetres and degrees within a tenth of a second.
 """
 
 from __future__ import annotations
@@ -48,8 +69,39 @@ class ReplaySettings:
     """A passing plan whose steps spare less than this friction fraction is 'marginal'."""
     sample_every: int = 4
     """Simulation steps between samples of slip, pose error and contact forces."""
+    switch: str = "make"
+    """"make": hand-over in one control step; "gap": break before make (module docstring)."""
+    gap: float = 0.5
+    """s: how long the grasp alone holds the object at each switch-over with "gap"."""
+    release: float = 1.0
+    """s: how long the grasp alone holds the object after the last push; 0 skips it."""
+    withdraw: float = 0.05
+    """s: time a pusher takes to back off (or arrive over) ``clearance``."""
+    clearance: float = 1e-3
+    """m: how far a pusher backs off along its outward normal before it is parked."""
+    drift_tolerance: float = 2e-4
+    """m: largest drift of the object while the grasp alone holds it that passes."""
+    drift_angle_tolerance: float = math.radians(0.2)
+    pads: str = "scenario"
+    """Finger pads: "scenario" (its own discretisation) or "dense" (the physical pad, see
+    :func:`planner.replay.model.pad_layout`)."""
     model_options: dict = field(default_factory=dict)
     """Extra keyword arguments for :func:`planner.replay.model.model_xml`."""
+
+    def __post_init__(self):
+        if self.switch not in SWITCH_MODES:
+            raise ValueError(f"switch must be one of {SWITCH_MODES}, not {self.switch!r}")
+        if self.pads not in PAD_MODES:
+            raise ValueError(f"pads must be one of {PAD_MODES}, not {self.pads!r}")
+        for name in ("gap", "release", "withdraw", "clearance"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be at least 0")
+        if self.switch == "gap" and self.gap < self.withdraw:
+            raise ValueError("gap must be at least the withdrawal time")
+
+
+SWITCH_MODES = ("make", "gap")
+PAD_MODES = ("scenario", "dense")
 
 
 @dataclass
@@ -81,6 +133,28 @@ class PushReport:
 
 
 @dataclass
+class HoldReport:
+    """A spell where the grasp alone holds the object: a gap or the release."""
+
+    where: str
+    """"release" or "switch-over k" (k from 1)."""
+    pusher: str
+    """The pusher that withdrew."""
+    next_pusher: str | None
+    duration_s: float
+    drift: dict[str, float]
+    """Largest pose change (``position_m``, ``angle_rad``) since the withdrawal began."""
+    grasp_kept: bool
+    passed: bool
+    reason: str = ""
+
+    def cell(self) -> str:
+        return (
+            f"{self.drift['position_m'] * 1e3:.3f}mm/{math.degrees(self.drift['angle_rad']):.3f}deg"
+        )
+
+
+@dataclass
 class ReplayReport:
     scenario: str
     passed: bool
@@ -97,6 +171,8 @@ class ReplayReport:
     simulated_s: float
     wall_s: float
     settings: ReplaySettings = field(default_factory=ReplaySettings)
+    release: HoldReport | None = None
+    gaps: list[HoldReport] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {
@@ -112,6 +188,8 @@ class ReplayReport:
             "simulated_s": self.simulated_s,
             "wall_s": self.wall_s,
             "pushes": [p.to_dict() for p in self.pushes],
+            "release": None if self.release is None else asdict(self.release),
+            "gaps": [asdict(g) for g in self.gaps],
             "settings": asdict(self.settings),
         }
 
@@ -119,10 +197,26 @@ class ReplayReport:
         """One table cell: verdict, final error and worst slip."""
         e = self.final_error
         word = {"passed": "pass", "marginal": "marginal", "failed": "FAIL"}[self.verdict]
-        return (
+        text = (
             f"{word} {e['position_m'] * 1e3:.2f}mm/{math.degrees(e['angle_rad']):.2f}deg "
             f"slip {self.max_pusher_slip_m * 1e3:.3f}mm"
         )
+        if self.release is not None:
+            text += f" release {self.release.cell()}"
+        if self.gaps:
+            text += f" gaps {worst_drift(self.gaps, self.settings).cell()}"
+        return text
+
+
+def worst_drift(holds: list[HoldReport], cfg: ReplaySettings) -> HoldReport:
+    """The hold whose drift is the largest, each part measured against its tolerance."""
+    return max(
+        holds,
+        key=lambda h: max(
+            h.drift["position_m"] / cfg.drift_tolerance,
+            h.drift["angle_rad"] / cfg.drift_angle_tolerance,
+        ),
+    )
 
 
 def _ramped(t: float, n: int, speed: float, ramp: float) -> tuple[float, float]:
@@ -253,20 +347,235 @@ def step_margins(scenario: Scenario, poses: Array, pusher: str) -> float | None:
     return float(min(margins)) if margins else None
 
 
+def _smooth(u: float) -> float:
+    """Half-cosine from 0 to 1 over u in [0, 1]: starts and ends at rest."""
+    u = min(max(u, 0.0), 1.0)
+    return 0.5 * (1.0 - math.cos(math.pi * u))
+
+
+def _outward(rm: ReplayModel, i: int, q: Array) -> Array:
+    """(3,) unit shift of pusher i's pose (x, z; theta kept) along its outward normal in
+    the gripper frame, with the object at q."""
+    n = geometry.rotation(q[2]) @ rm.pushers[i].normal
+    return np.array([-n[0], -n[1], 0.0])
+
+
+def _move_pusher(rm: ReplayModel, data, i: int, q_from: Array, q_to: Array, n: int, k: int):
+    """Place pusher i for integration step k of n on a half-cosine path from q_from to
+    q_to, with the secant velocity that lands on the path's next point."""
+    dt = rm.model.opt.timestep
+    s0, s1 = _smooth(k / n), _smooth((k + 1) / n)
+    rm.place(data, i, q_from + s0 * (q_to - q_from), (s1 - s0) * (q_to - q_from) / dt)
+
+
+def _grasp_alone(
+    rm: ReplayModel,
+    data,
+    cfg: ReplaySettings,
+    leaving: int,
+    duration: float,
+    where: str,
+    next_pusher: str | None = None,
+) -> HoldReport:
+    """Pusher ``leaving`` backs off and is parked; the grasp alone holds the object until
+    ``duration`` seconds after the withdrawal began. Measures the drift."""
+    import mujoco
+
+    dt = rm.model.opt.timestep
+    q_rel = rm.object_pose(data)
+    q_p = np.array(data.qpos[rm.pusher_qpos[leaving]])
+    q_away = q_p + cfg.clearance * _outward(rm, leaving, q_rel)
+    n_withdraw = max(round(cfg.withdraw / dt), 1)
+    n_total = max(round(duration / dt), n_withdraw + 1)
+    drift = {"position_m": 0.0, "angle_rad": 0.0}
+    kept = True
+    for n in range(n_total):
+        if n < n_withdraw:
+            _move_pusher(rm, data, leaving, q_p, q_away, n_withdraw, n)
+        else:
+            rm.park(data, leaving)
+        mujoco.mj_step(rm.model, data)
+        if n % cfg.sample_every and n != n_total - 1:
+            continue
+        q = rm.object_pose(data)
+        if not np.all(np.isfinite(q)):
+            kept = False
+            drift = {"position_m": math.inf, "angle_rad": math.inf}
+            break
+        err = pose_error(q, q_rel)
+        for key in drift:
+            drift[key] = max(drift[key], err[key])
+        if n % (10 * cfg.sample_every) == 0 or n == n_total - 1:
+            kept &= rm.scenario.grasp_maintained(q)
+    problems = []
+    if drift["position_m"] > cfg.drift_tolerance or drift["angle_rad"] > cfg.drift_angle_tolerance:
+        problems.append(
+            f"the grasp alone let the object drift {drift['position_m'] * 1e3:.3f} mm / "
+            f"{math.degrees(drift['angle_rad']):.3f} deg in {n_total * dt:.2f} s (tolerance "
+            f"{cfg.drift_tolerance * 1e3:.3g} mm / {math.degrees(cfg.drift_angle_tolerance):.3g} "
+            "deg)"
+        )
+    if not kept:
+        problems.append("the finger patch left the object's profile")
+    return HoldReport(
+        where=where,
+        pusher=rm.pushers[leaving].name,
+        next_pusher=next_pusher,
+        duration_s=n_total * dt,
+        drift=drift,
+        grasp_kept=kept,
+        passed=not problems,
+        reason="; ".join(problems),
+    )
+
+
+def _arrive(rm: ReplayModel, data, cfg: ReplaySettings, i: int, q: Array) -> None:
+    """Pusher i comes in from ``clearance`` outside the object pose q to touch it there."""
+    import mujoco
+
+    n = max(round(cfg.withdraw / rm.model.opt.timestep), 1)
+    q = np.asarray(q, dtype=float)
+    q_away = q + cfg.clearance * _outward(rm, i, q)
+    for k in range(n):
+        _move_pusher(rm, data, i, q_away, q, n, k)
+        mujoco.mj_step(rm.model, data)
+
+
+def _settle(rm: ReplayModel, data, cfg: ReplaySettings, i: int, q0: Array) -> None:
+    """The grip builds up with the object held at q0 (first half), then lets it go, with
+    pusher i already touching it there."""
+    import mujoco
+
+    n_settle = round(cfg.settle / rm.model.opt.timestep)
+    rm.place(data, i, q0, np.zeros(3))
+    for n in range(n_settle):
+        if n < n_settle // 2:
+            data.qpos[rm.object_qpos] = q0
+            data.qvel[rm.object_qvel] = 0.0
+        rm.place(data, i, q0, np.zeros(3))
+        mujoco.mj_step(rm.model, data)
+
+
+def _replay_push(
+    rm: ReplayModel,
+    data,
+    cfg: ReplaySettings,
+    k: int,
+    push,
+    i: int,
+    step_duration: float,
+    ramp: float,
+    margins: bool,
+) -> PushReport:
+    """Pusher i follows one push of the plan open loop, then dwells; the report compares
+    the object with the plan and watches the pusher's slip and the grasp."""
+    import mujoco
+
+    scenario = rm.scenario
+    dt = rm.model.opt.timestep
+    profile = PushProfile(push.poses, step_duration, ramp, scenario.rho, cfg.kink)
+    n_move = math.ceil(profile.duration / dt)
+    n_total = n_move + round(cfg.dwell / dt)
+    q_act = rm.object_pose(data)
+    rm.place(data, i, *profile.at(0.0))
+    ref = _pusher_offsets(rm, data, i, q_act) @ rm.pushers[i].tangent
+    max_slip = 0.0
+    max_err = {"position_m": 0.0, "angle_rad": 0.0}
+    grasp_kept = True
+    diverged = False
+    wrench_sum, fn_sum, ft_sum, n_samples = np.zeros(3), 0.0, 0.0, 0
+    for n in range(n_total):
+        rm.place(data, i, *profile.step(n * dt, dt))
+        mujoco.mj_step(rm.model, data)
+        if n % cfg.sample_every and n != n_total - 1:
+            continue
+        q_act = rm.object_pose(data)
+        if not np.all(np.isfinite(q_act)):
+            diverged = True
+            break
+        err = pose_error(q_act, profile.at((n + 1) * dt)[0])
+        for key in max_err:
+            max_err[key] = max(max_err[key], err[key])
+        tang = _pusher_offsets(rm, data, i, q_act) @ rm.pushers[i].tangent
+        max_slip = max(max_slip, float(np.abs(tang - ref).max()))
+        if n % (10 * cfg.sample_every) == 0:
+            grasp_kept &= scenario.grasp_maintained(q_act)
+        w, fn, ft = _pusher_wrench(rm, data, i, q_act)
+        wrench_sum += w
+        fn_sum += fn
+        ft_sum += ft
+        n_samples += 1
+    q_act = rm.object_pose(data)
+    end_err = pose_error(q_act, push.poses[-1])
+    grasp_kept &= bool(np.all(np.isfinite(q_act))) and scenario.grasp_maintained(q_act)
+    problems = []
+    if diverged:
+        problems.append("the simulation diverged")
+    if max_slip > cfg.slip_tolerance:
+        problems.append(
+            f"pusher slipped {max_slip * 1e3:.3f} mm (limit {cfg.slip_tolerance * 1e3:.3f})"
+        )
+    if end_err["position_m"] > cfg.position_tolerance or end_err["angle_rad"] > cfg.angle_tolerance:
+        problems.append(
+            f"object ended {end_err['position_m'] * 1e3:.3f} mm / "
+            f"{math.degrees(end_err['angle_rad']):.3f} deg off the plan"
+        )
+    if not grasp_kept:
+        problems.append("the finger patch left the object's profile")
+    return PushReport(
+        index=k,
+        pusher=push.pusher,
+        steps=push.steps,
+        duration_s=profile.duration,
+        end_error=end_err,
+        max_error=max_err,
+        max_slip_m=max_slip,
+        min_margin=step_margins(scenario, push.poses, push.pusher) if margins else None,
+        mean_wrench=tuple(float(v) for v in wrench_sum / max(n_samples, 1)),
+        friction_ratio=abs(ft_sum) / fn_sum if fn_sum > 0 else None,
+        grasp_kept=grasp_kept,
+        passed=not problems,
+        reason="; ".join(problems),
+    )
+
+
+def _verdict(
+    cfg: ReplaySettings, plan: Plan, reports: list[PushReport], holds: list[HoldReport]
+) -> tuple[bool, str, str, float | None]:
+    """(passed, verdict, reason, smallest friction margin) of a replay."""
+    failed = [f"push {r.index + 1} ({r.pusher}): {r.reason}" for r in reports if not r.passed]
+    failed += [f"{h.where} ({h.pusher} withdrawn): {h.reason}" for h in holds if not h.passed]
+    if len(reports) < len(plan.pushes) and not failed:
+        failed.append(f"only {len(reports)} of {len(plan.pushes)} pushes replayed")
+    push_margins = [r.min_margin for r in reports if r.min_margin is not None]
+    min_margin = min(push_margins) if push_margins else None
+    thin = min_margin is not None and min_margin < cfg.marginal_margin
+    if failed:
+        reason = "; ".join(failed)
+        if thin:
+            reason += f" (the plan spares only {min_margin:.1%} of the pusher friction)"
+        return False, "failed", reason, min_margin
+    if thin:
+        worst = min(reports, key=lambda r: r.min_margin if r.min_margin is not None else 1)
+        reason = (
+            f"replay holds, but push {worst.index + 1} ({worst.pusher}) spares only "
+            f"{min_margin:.1%} of its friction (< {cfg.marginal_margin:.0%})"
+        )
+        return True, "marginal", reason, min_margin
+    return True, "passed", "", min_margin
+
+
 def replay_plan(
     plan: Plan, settings: ReplaySettings | None = None, margins: bool = True
 ) -> ReplayReport:
-    """Replay every push of ``plan`` in MuJoCo (see the module docstring) and report."""
-    import mujoco
-
+    """Replay every push of ``plan`` in MuJoCo, the switch-overs and the release as
+    ``settings`` say (see the module docstring), and report."""
     t_wall = time.perf_counter()
     cfg = settings or ReplaySettings()
     if not plan.pushes:
         raise ValueError("the plan has no pushes to replay")
     scenario = Scenario(plan.scenario)
-    rm = build_model(scenario, timestep=cfg.timestep, **cfg.model_options)
-    model = rm.model
-    dt = model.opt.timestep
+    rm = build_model(scenario, timestep=cfg.timestep, pads=cfg.pads, **cfg.model_options)
     step_duration = cfg.step_duration or scenario.spec.time_step
     ramp = step_duration if cfg.ramp is None else cfg.ramp
     names = [p.name for p in rm.pushers]
@@ -276,125 +585,38 @@ def replay_plan(
 
     q0 = np.asarray(plan.pushes[0].poses[0], dtype=float)
     data = rm.new_data(start=q0)
-    first = names.index(plan.pushes[0].pusher)
-    rm.place(data, first, q0, np.zeros(3))
-    n_settle = round(cfg.settle / dt)
-    for n in range(n_settle):
-        if n < n_settle // 2:  # hold the object while the finger forces build up
-            data.qpos[rm.object_qpos] = q0
-            data.qvel[rm.object_qvel] = 0.0
-        rm.place(data, first, q0, np.zeros(3))
-        mujoco.mj_step(model, data)
-
+    _settle(rm, data, cfg, names.index(plan.pushes[0].pusher), q0)
     reports: list[PushReport] = []
-    unstable = ""
+    gaps: list[HoldReport] = []
     for k, push in enumerate(plan.pushes):
         i = names.index(push.pusher)
+        if k > 0 and cfg.switch == "gap" and push.pusher != plan.pushes[k - 1].pusher:
+            where = f"switch-over {len(gaps) + 1}"
+            prev = names.index(plan.pushes[k - 1].pusher)
+            gaps.append(_grasp_alone(rm, data, cfg, prev, cfg.gap, where, push.pusher))
+            if not gaps[-1].passed:
+                break
+            _arrive(rm, data, cfg, i, push.poses[0])
         for j in range(len(names)):
             if j != i:
                 rm.park(data, j)
-        profile = PushProfile(push.poses, step_duration, ramp, scenario.rho, cfg.kink)
-        n_move = math.ceil(profile.duration / dt)
-        n_total = n_move + round(cfg.dwell / dt)
-        q_act = rm.object_pose(data)
-        rm.place(data, i, *profile.at(0.0))
-        ref = _pusher_offsets(rm, data, i, q_act) @ rm.pushers[i].tangent
-        max_slip = 0.0
-        max_err = {"position_m": 0.0, "angle_rad": 0.0}
-        grasp_kept = True
-        wrench_sum, fn_sum, ft_sum, n_samples = np.zeros(3), 0.0, 0.0, 0
-        for n in range(n_total):
-            rm.place(data, i, *profile.step(n * dt, dt))
-            mujoco.mj_step(model, data)
-            if n % cfg.sample_every and n != n_total - 1:
-                continue
-            q_act = rm.object_pose(data)
-            if not np.all(np.isfinite(q_act)):
-                unstable = f"push {k + 1}: the simulation diverged"
-                break
-            err = pose_error(q_act, profile.at((n + 1) * dt)[0])
-            for key in max_err:
-                max_err[key] = max(max_err[key], err[key])
-            tang = _pusher_offsets(rm, data, i, q_act) @ rm.pushers[i].tangent
-            max_slip = max(max_slip, float(np.abs(tang - ref).max()))
-            if n % (10 * cfg.sample_every) == 0:
-                grasp_kept &= scenario.grasp_maintained(q_act)
-            w, fn, ft = _pusher_wrench(rm, data, i, q_act)
-            wrench_sum += w
-            fn_sum += fn
-            ft_sum += ft
-            n_samples += 1
-        q_act = rm.object_pose(data)
-        end_err = pose_error(q_act, push.poses[-1])
-        grasp_kept &= bool(np.all(np.isfinite(q_act))) and scenario.grasp_maintained(q_act)
-        mean_w = wrench_sum / max(n_samples, 1)
-        ratio = abs(ft_sum) / fn_sum if fn_sum > 0 else None
-        margin = step_margins(scenario, push.poses, push.pusher) if margins else None
-        problems = []
-        if unstable:
-            problems.append("the simulation diverged")
-        if max_slip > cfg.slip_tolerance:
-            problems.append(
-                f"pusher slipped {max_slip * 1e3:.3f} mm (limit {cfg.slip_tolerance * 1e3:.3f})"
-            )
-        if (
-            end_err["position_m"] > cfg.position_tolerance
-            or end_err["angle_rad"] > cfg.angle_tolerance
-        ):
-            problems.append(
-                f"object ended {end_err['position_m'] * 1e3:.3f} mm / "
-                f"{math.degrees(end_err['angle_rad']):.3f} deg off the plan"
-            )
-        if not grasp_kept:
-            problems.append("the finger patch left the object's profile")
-        reports.append(
-            PushReport(
-                index=k,
-                pusher=push.pusher,
-                steps=push.steps,
-                duration_s=profile.duration,
-                end_error=end_err,
-                max_error=max_err,
-                max_slip_m=max_slip,
-                min_margin=margin,
-                mean_wrench=tuple(float(v) for v in mean_w),
-                friction_ratio=ratio,
-                grasp_kept=grasp_kept,
-                passed=not problems,
-                reason="; ".join(problems),
-            )
-        )
-        if unstable:
+        reports.append(_replay_push(rm, data, cfg, k, push, i, step_duration, ramp, margins))
+        if not np.all(np.isfinite(rm.object_pose(data))):
             break
-
     final = rm.object_pose(data)
+    release = None
+    if cfg.release > 0 and len(reports) == len(plan.pushes) and reports[-1].grasp_kept:
+        last = names.index(plan.pushes[-1].pusher)
+        release = _grasp_alone(rm, data, cfg, last, cfg.release, "release")
+    holds = gaps + ([release] if release else [])
+    passed, verdict, reason, min_margin = _verdict(cfg, plan, reports, holds)
     planned_final = np.asarray(plan.pushes[-1].poses[-1], dtype=float)
-    final_err = pose_error(final, planned_final)
-    failed = [r for r in reports if not r.passed]
-    passed = not failed and len(reports) == len(plan.pushes)
-    push_margins = [r.min_margin for r in reports if r.min_margin is not None]
-    min_margin = min(push_margins) if push_margins else None
-    if not passed:
-        verdict = "failed"
-        reason = "; ".join(f"push {r.index + 1} ({r.pusher}): {r.reason}" for r in failed)
-        if min_margin is not None and min_margin < cfg.marginal_margin:
-            reason += f" (the plan spares only {min_margin:.1%} of the pusher friction)"
-    elif min_margin is not None and min_margin < cfg.marginal_margin:
-        verdict = "marginal"
-        worst = min(reports, key=lambda r: r.min_margin if r.min_margin is not None else 1)
-        reason = (
-            f"replay holds, but push {worst.index + 1} ({worst.pusher}) spares only "
-            f"{min_margin:.1%} of its friction (< {cfg.marginal_margin:.0%})"
-        )
-    else:
-        verdict = "passed"
-        reason = ""
     return ReplayReport(
         scenario=scenario.name,
         passed=passed,
         verdict=verdict,
         reason=reason,
-        final_error=final_err,
+        final_error=pose_error(final, planned_final),
         max_pusher_slip_m=max((r.max_slip_m for r in reports), default=0.0),
         pushes=reports,
         final_pose=tuple(float(v) for v in final),
@@ -403,22 +625,36 @@ def replay_plan(
         simulated_s=float(data.time),
         wall_s=time.perf_counter() - t_wall,
         settings=cfg,
+        release=release,
+        gaps=gaps,
     )
 
 
 def replay_summary(plan: Plan, settings: ReplaySettings | None = None) -> dict:
     """What ``prepush bench --verify`` shows for one plan: the verdict, the final error in
-    mm and degrees, the worst pusher slip in mm, the reason, and ``cell`` (one short table
-    cell). A plan without pushes gives verdict "none"."""
+    mm and degrees, the worst pusher slip in mm, the release drift and the worst gap drift
+    (mm, deg; None when there was none), the reason, and ``cell`` (one short table cell).
+    A plan without pushes gives verdict "none"."""
     if not plan.found or not plan.pushes:
         return {"verdict": "none", "passed": False, "cell": "-", "reason": "no plan"}
     r = replay_plan(plan, settings)
+
+    def drift(h: HoldReport | None) -> tuple[float, float] | None:
+        return (
+            None if h is None else (h.drift["position_m"] * 1e3, math.degrees(h.drift["angle_rad"]))
+        )
+
     return {
         "verdict": r.verdict,
         "passed": r.passed,
+        "switch": r.settings.switch,
+        "pads": r.settings.pads,
         "final_error_mm": r.final_error["position_m"] * 1e3,
         "final_error_deg": math.degrees(r.final_error["angle_rad"]),
         "max_slip_mm": r.max_pusher_slip_m * 1e3,
+        "release_drift": drift(r.release),
+        "gap_drift": drift(worst_drift(r.gaps, r.settings) if r.gaps else None),
+        "gaps": len(r.gaps),
         "reason": r.reason,
         "cell": r.short(),
     }

@@ -1,4 +1,6 @@
-"""``prepush verify PLAN.json [--json]``: replay a plan in MuJoCo and say whether it holds.
+"""``prepush verify PLAN.json [--json] [--switch make|gap] [--gap S] [--release S]
+[--pads scenario|dense] [--drift-tolerance MM DEG]``: replay a plan in MuJoCo and say
+whether it holds (:mod:`planner.replay.run` says what each option does).
 
 Exit status: 0 when the replay passes, also when it is "marginal" (the replay holds but the
 plan spares less than 10% of some pusher's friction: a warning goes to stderr, and the JSON
@@ -49,9 +51,10 @@ def load_plan(path: str | Path) -> Plan:
 
 def format_report(report) -> str:
     """The human-readable report: one line per push, then the verdict."""
+    cfg = report.settings
     lines = [
         f"replay of {report.scenario} in MuJoCo ({report.simulated_s:.2f} s simulated, "
-        f"{report.wall_s:.1f} s wall)"
+        f"{report.wall_s:.1f} s wall; switch-overs: {cfg.switch}, pads: {cfg.pads})"
     ]
     for p in report.pushes:
         e, x = p.end_error, p.max_error
@@ -63,6 +66,14 @@ def format_report(report) -> str:
             f"pusher slip {p.max_slip_m * 1e3:6.3f} mm  friction margin {margin}  "
             f"{'ok' if p.passed else 'FAIL: ' + p.reason}"
         )
+    for h in [*report.gaps, *([report.release] if report.release else [])]:
+        d = h.drift
+        then = f", then {h.next_pusher}" if h.next_pusher else ""
+        lines.append(
+            f"  {h.where}: {h.pusher} withdrawn{then}; grasp alone for {h.duration_s:.2f} s: "
+            f"drift {d['position_m'] * 1e3:.3f} mm {math.degrees(d['angle_rad']):.3f} deg  "
+            f"{'ok' if h.passed else 'FAIL: ' + h.reason}"
+        )
     e = report.final_error
     lines.append(
         f"final error {e['position_m'] * 1e3:.3f} mm, {math.degrees(e['angle_rad']):.3f} deg; "
@@ -71,6 +82,21 @@ def format_report(report) -> str:
     verdict = report.verdict.upper()
     lines.append(f"{verdict}" + (f": {report.reason}" if report.reason else ""))
     return "\n".join(lines)
+
+
+def settings_from_args(args):
+    """ReplaySettings from ``prepush verify``'s options (absent ones keep the defaults)."""
+    from planner.replay.run import ReplaySettings
+
+    changes = {
+        k: getattr(args, k) for k in ("switch", "gap", "release", "pads") if hasattr(args, k)
+    }
+    if getattr(args, "drift_tolerance", None) is not None:
+        mm, deg = args.drift_tolerance
+        if not (mm > 0 and deg > 0):
+            raise ValueError("--drift-tolerance: both tolerances must be positive")
+        changes.update(drift_tolerance=mm * 1e-3, drift_angle_tolerance=math.radians(deg))
+    return ReplaySettings(**changes)
 
 
 def verify_main(args) -> int:
@@ -88,8 +114,8 @@ def verify_main(args) -> int:
     from planner.replay.run import replay_plan
 
     try:
-        report = replay_plan(plan)
-    except ValueError as exc:  # e.g. a plan naming a pusher its scenario lacks
+        report = replay_plan(plan, settings_from_args(args))
+    except ValueError as exc:  # bad settings, or a plan naming a pusher its scenario lacks
         print(f"prepush verify: error: {exc}", file=sys.stderr)
         return 2
     if getattr(args, "json", False):
