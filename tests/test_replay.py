@@ -466,6 +466,7 @@ def test_a_grasp_that_holds_passes_release(side_push_report):
     assert rel.duration_s == pytest.approx(1.0, abs=1e-3)
     assert rel.drift["position_m"] < 2e-5 and rel.drift["angle_rad"] < math.radians(0.02)
     assert side_push_report.to_dict()["release"]["passed"] is True
+    assert rel.hold_margin > 0.3  # the mechanics' limit surface agrees (diamond: >= 0.34)
 
 
 def test_a_grasp_that_cannot_hold_fails_on_release():
@@ -481,6 +482,7 @@ def test_a_grasp_that_cannot_hold_fails_on_release():
     # The prism swings about the fingers: degrees, not the contacts' micrometres.
     assert r.release.drift["angle_rad"] > math.radians(5.0)
     assert r.release.drift["position_m"] > 1e-3
+    assert r.release.hold_margin < 0  # the mechanics' limit surface agrees
 
 
 def two_push_plan(scenario: Scenario, switch_x: float, end_x: float, steps: int = 6) -> Plan:

@@ -147,6 +147,9 @@ class HoldReport:
     grasp_kept: bool
     passed: bool
     reason: str = ""
+    hold_margin: float | None = None
+    """The mechanics' friction fraction to spare holding the object alone at the planned
+    pose (:meth:`StablePushModel.grasp_hold`), for comparison; None if not computed."""
 
     def cell(self) -> str:
         return (
@@ -333,6 +336,13 @@ def _pusher_wrench(rm: ReplayModel, data, i: int, q_obj: Array) -> tuple[Array, 
     )
 
 
+def hold_margin(scenario: Scenario, q: Array) -> float:
+    """The mechanics' friction fraction to spare when the grasp alone holds the object at q."""
+    from planner.mechanics.stable_push import StablePushModel
+
+    return float(StablePushModel(scenario).grasp_hold(np.asarray(q, dtype=float)).margin)
+
+
 def step_margins(scenario: Scenario, poses: Array, pusher: str) -> float | None:
     """Smallest friction fraction to spare over a push's steps (the mechanics' margin)."""
     from planner.mechanics.stable_push import StablePushModel
@@ -376,6 +386,7 @@ def _grasp_alone(
     duration: float,
     where: str,
     next_pusher: str | None = None,
+    margin: float | None = None,
 ) -> HoldReport:
     """Pusher ``leaving`` backs off and is parked; the grasp alone holds the object until
     ``duration`` seconds after the withdrawal began. Measures the drift."""
@@ -426,6 +437,7 @@ def _grasp_alone(
         grasp_kept=kept,
         passed=not problems,
         reason="; ".join(problems),
+        hold_margin=margin,
     )
 
 
@@ -555,13 +567,21 @@ def _verdict(
         if thin:
             reason += f" (the plan spares only {min_margin:.1%} of the pusher friction)"
         return False, "failed", reason, min_margin
+    warnings = []
     if thin:
         worst = min(reports, key=lambda r: r.min_margin if r.min_margin is not None else 1)
-        reason = (
-            f"replay holds, but push {worst.index + 1} ({worst.pusher}) spares only "
+        warnings.append(
+            f"push {worst.index + 1} ({worst.pusher}) spares only "
             f"{min_margin:.1%} of its friction (< {cfg.marginal_margin:.0%})"
         )
-        return True, "marginal", reason, min_margin
+    warnings += [
+        f"the grasp at {h.where} spares only {h.hold_margin:.1%} of its friction "
+        f"(< {cfg.marginal_margin:.0%})"
+        for h in holds
+        if h.hold_margin is not None and h.hold_margin < cfg.marginal_margin
+    ]
+    if warnings:
+        return True, "marginal", "replay holds, but " + "; ".join(warnings), min_margin
     return True, "passed", "", min_margin
 
 
@@ -593,7 +613,8 @@ def replay_plan(
         if k > 0 and cfg.switch == "gap" and push.pusher != plan.pushes[k - 1].pusher:
             where = f"switch-over {len(gaps) + 1}"
             prev = names.index(plan.pushes[k - 1].pusher)
-            gaps.append(_grasp_alone(rm, data, cfg, prev, cfg.gap, where, push.pusher))
+            margin = hold_margin(scenario, push.poses[0]) if margins else None
+            gaps.append(_grasp_alone(rm, data, cfg, prev, cfg.gap, where, push.pusher, margin))
             if not gaps[-1].passed:
                 break
             _arrive(rm, data, cfg, i, push.poses[0])
@@ -607,7 +628,8 @@ def replay_plan(
     release = None
     if cfg.release > 0 and len(reports) == len(plan.pushes) and reports[-1].grasp_kept:
         last = names.index(plan.pushes[-1].pusher)
-        release = _grasp_alone(rm, data, cfg, last, cfg.release, "release")
+        margin = hold_margin(scenario, plan.pushes[-1].poses[-1]) if margins else None
+        release = _grasp_alone(rm, data, cfg, last, cfg.release, "release", margin=margin)
     holds = gaps + ([release] if release else [])
     passed, verdict, reason, min_margin = _verdict(cfg, plan, reports, holds)
     planned_final = np.asarray(plan.pushes[-1].poses[-1], dtype=float)

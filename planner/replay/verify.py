@@ -69,10 +69,11 @@ def format_report(report) -> str:
     for h in [*report.gaps, *([report.release] if report.release else [])]:
         d = h.drift
         then = f", then {h.next_pusher}" if h.next_pusher else ""
+        margin = "-" if h.hold_margin is None else f"{h.hold_margin:.0%}"
         lines.append(
             f"  {h.where}: {h.pusher} withdrawn{then}; grasp alone for {h.duration_s:.2f} s: "
             f"drift {d['position_m'] * 1e3:.3f} mm {math.degrees(d['angle_rad']):.3f} deg  "
-            f"{'ok' if h.passed else 'FAIL: ' + h.reason}"
+            f"hold margin {margin}  {'ok' if h.passed else 'FAIL: ' + h.reason}"
         )
     e = report.final_error
     lines.append(
