@@ -399,10 +399,10 @@ def rest_pose_problems(
             (
                 "hold",
                 f"the grasp alone cannot hold the object at rest here with the "
-            f"{p.hold_margin:.0%} hold margin (planner.hold_margin): it needs finger friction "
-            f"{gauge * f.friction:.3g} and must hold with {(1 - p.hold_margin) * f.friction:.3g} "
-            f"(fingers.friction {f.friction:g}); hold margin {hold.margin:.3f}. The patch "
-            f"must carry {fz:.3g} N and {abs(ty):.3g} N m about its centre; alone it can "
+                f"{p.hold_margin:.0%} hold margin (planner.hold_margin): it needs finger friction "
+                f"{gauge * f.friction:.3g} and must hold with {(1 - p.hold_margin) * f.friction:.3g} "
+                f"(fingers.friction {f.friction:g}); hold margin {hold.margin:.3f}. The patch "
+                f"must carry {fz:.3g} N and {abs(ty):.3g} N m about its centre; alone it can "
                 f"carry {surface.force_limit:.3g} N or {surface.torque_limit:.3g} N m",
             )
         )
