@@ -387,20 +387,21 @@ def rest_pose_problems(
         if spec.object.com is not None
         else geometry.centroid(profile_ccw)
     )
-    surface = patch_limit_surface(
-        f.radius, f.grip_force, f.friction, "ellipsoid" if f.model == "ellipsoid" else "disc"
-    )
+    model = "ellipsoid" if f.model == "ellipsoid" else "disc"
+    surface = patch_limit_surface(f.radius, f.grip_force, f.friction, model)
     weight = spec.object.mass * spec.gravity
     hold = grasp_hold(surface, q, com, np.asarray(f.center, dtype=float), weight)
     if p.hold_margin is not None and hold.margin < p.hold_margin:
-        gauge = 1.0 - hold.margin if hold.holds else 1.0 / (1.0 + hold.margin)
+        # The gauge is linear in 1 / mu: with unit friction it is the friction needed (also
+        # when the fingers have none, where the margin is -1).
+        needed = float(patch_limit_surface(f.radius, f.grip_force, 1.0, model).gauge(hold.wrench))
         _, fz, ty = hold.wrench
         out.append(
             (
                 "hold",
                 f"the grasp alone cannot hold the object at rest here with the "
                 f"{p.hold_margin:.0%} hold margin (planner.hold_margin): it needs finger friction "
-                f"{gauge * f.friction:.3g} and must hold with {(1 - p.hold_margin) * f.friction:.3g} "
+                f"{needed:.3g} and must hold with {(1 - p.hold_margin) * f.friction:.3g} "
                 f"(fingers.friction {f.friction:g}); hold margin {hold.margin:.3f}. The patch "
                 f"must carry {fz:.3g} N and {abs(ty):.3g} N m about its centre; alone it can "
                 f"carry {surface.force_limit:.3g} N or {surface.torque_limit:.3g} N m",
