@@ -496,6 +496,11 @@ def _override_field(path: str, reason: str, changes: dict[str, Any]) -> str | No
     for pose in ("start", "goal"):
         if f"{pose} pose" in reason and pose in changes:
             return pose
+    if path in ("start", "goal") and path not in changes and "cannot hold" in reason:
+        # The scenario's own pose, held no more: the grip the overrides changed is to blame.
+        for name in ("finger_friction", "grip_force"):
+            if name in changes:
+                return name
     return None
 
 
