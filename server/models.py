@@ -496,12 +496,17 @@ def _override_field(path: str, reason: str, changes: dict[str, Any]) -> str | No
     for pose in ("start", "goal"):
         if f"{pose} pose" in reason and pose in changes:
             return pose
-    if path in ("start", "goal") and path not in changes and "cannot hold" in reason:
-        # The scenario's own pose, held no more: the grip the overrides changed is to blame.
-        for name in ("finger_friction", "grip_force"):
-            if name in changes:
-                return name
     return None
+
+
+def _override_fields(path: str, reason: str, changes: dict[str, Any]) -> list[str]:
+    """The override fields to blame for a scenario error at ``path``: the one that set it,
+    and for a pose the grasp cannot hold, the grip overrides too (either may be the fix)."""
+    name = _override_field(path, reason, changes)
+    names = [] if name is None else [name]
+    if path in ("start", "goal") and "cannot hold" in reason:
+        names += [n for n in ("finger_friction", "grip_force") if n in changes]
+    return names
 
 
 def override_changes(scenario: Scenario, changes: dict[str, Any], prefix: str = "") -> dict:
@@ -565,9 +570,9 @@ def overridden(
         except ScenarioError as exc:
             errors = []
             for path, reason in exc.errors:
-                name = _override_field(path, reason, changes)
-                if name is not None:
-                    errors.append((f"{prefix}{name}", reason))
+                names = _override_fields(path, reason, changes)
+                if names:
+                    errors.extend((f"{prefix}{name}", reason) for name in names)
                 else:
                     errors.append(
                         (f"{prefix}scenario", f"with the overrides applied: {path}: {reason}")
