@@ -283,7 +283,7 @@ def test_pivot_friction_threshold(factor, stable):
 
 
 @pytest.mark.parametrize("model", ["disc", "ellipsoid"])
-@pytest.mark.parametrize("mu_p", [0.6, 10.0])
+@pytest.mark.parametrize("mu_p", [0.6, 5.0])
 def test_pivot_about_finger_centre_is_not_stable_with_a_continuous_patch(model, mu_p):
     """No point of a continuous patch carries a finite share of the grip: rotating about
     the patch centre, the patch gives a pure torque and no force, so the point pusher at

@@ -45,14 +45,17 @@ def translation(phi: float) -> np.ndarray:
 )
 def test_edges_of_the_translation_cone_match_the_closed_form(name, ratio):
     """A sideways translation at angle phi slides every patch point alike: friction
-    mu N (cos phi, sin phi) = 9 N, gravity 1.98 N, inertia m step / h^2 = 0.0202 N, so the
-    required wrench is (k cos phi, k sin phi + 1.98), k = 9.0202, and the left pusher can
-    give it iff |k sin phi + 1.98| <= ratio * k cos phi: phi between
-    asin(-1.98 / (k sqrt(1 + ratio^2))) -+ atan(ratio)."""
+    mu_f N (cos phi, sin phi) with N = 2 x grip, gravity m g = 1.98 N, inertia
+    m step / h^2 = 0.0202 N, so the required wrench is (k cos phi, k sin phi + m g),
+    k = mu_f N + 0.0202, and the left pusher can give it iff
+    |k sin phi + m g| <= ratio * k cos phi: phi between
+    asin(-m g / (k sqrt(1 + ratio^2))) -+ atan(ratio)."""
     mc, model = cones_for(name)
     left = model.names.index("left")
-    k = 9.0 + 0.202 * STEP / 0.1**2
-    base = math.asin(-1.98 / (k * math.hypot(1.0, ratio)))
+    fingers = load_scenario(name).spec.fingers
+    k = fingers.friction * 2 * fingers.grip_force + 0.202 * STEP / 0.1**2
+    weight = 0.202 * 9.81
+    base = math.asin(-weight / (k * math.hypot(1.0, ratio)))
     edges = (base - math.atan(ratio), base + math.atan(ratio))
     cone = mc.at(np.zeros(3))
     off = math.radians(0.2)
