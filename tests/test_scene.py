@@ -55,18 +55,19 @@ def test_edits_replan_and_bad_input_is_refused(scene):
     first = wait_finished(scene, 0)
     assert first["found"] is True
 
-    scene.post("edit", {"fingers": {"friction": 0.42}})
-    scene.post("edit", {"fingers": {"grip_force": 8.0}})  # debounced into one re-plan
+    # More friction and grip: the goal stays one the grasp alone holds (issue 9).
+    scene.post("edit", {"fingers": {"friction": 0.55}})
+    scene.post("edit", {"fingers": {"grip_force": 9.0}})  # debounced into one re-plan
     st = wait_finished(scene, first["job"])
     assert st["job"] == first["job"] + 1
-    assert st["scenario"]["finger_friction"] == 0.42
-    assert st["scenario"]["grip_force"] == 8.0
+    assert st["scenario"]["finger_friction"] == 0.55
+    assert st["scenario"]["grip_force"] == 9.0
     assert st["latency_s"] is not None
 
     scene.post("edit", {"fingers": {"friction": -1.0}})  # refused, named field
     time.sleep(0.3)
     assert "fingers.friction" in scene.gui.errors.content
-    assert scene.state()["scenario"]["finger_friction"] == 0.42
+    assert scene.state()["scenario"]["finger_friction"] == 0.55
 
     bad = SimpleNamespace(name="bad.json", content=b'{"name": "x"}')
     scene.post("upload", bad)
@@ -92,11 +93,12 @@ def test_pushers_goal_and_upload(scene):
     st = wait_finished(scene, st["job"])
     assert len(st["scenario"]["pushers"]) == 3
 
-    gizmo = SimpleNamespace(position=(0.01, 0.0, 0.002), wxyz=wxyz(0.1))
+    # A goal the 9 mm patch keeps 1 mm clear of the edges (grasp_clearance, issue 9).
+    gizmo = SimpleNamespace(position=(0.01, 0.0, 0.001), wxyz=wxyz(0.05))
     scene.post("goal_drag", gizmo)
     st = wait_finished(scene, st["job"])
-    assert st["scenario"]["goal"] == pytest.approx([0.01, 0.002, 0.1])
-    assert scene.gui.goal_t.value == pytest.approx(np.degrees(0.1), abs=0.01)
+    assert st["scenario"]["goal"] == pytest.approx([0.01, 0.001, 0.05])
+    assert scene.gui.goal_t.value == pytest.approx(np.degrees(0.05), abs=0.01)
 
     spec = scene.scenario.spec.model_dump(mode="json")
     spec["name"] = "my-upload"
