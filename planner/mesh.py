@@ -207,20 +207,21 @@ def load_mesh(data: bytes, filename: str, max_bytes: int = MAX_MESH_BYTES) -> tr
 
 def watertight_problems(mesh: trimesh.Trimesh) -> list[str]:
     """What keeps the surface from enclosing a volume (empty when it is watertight)."""
-    edges, uses = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    if mesh.is_watertight:
+        return []
+    edges = mesh.edges_sorted
+    keys = edges[:, 0].astype(np.int64) * len(mesh.vertices) + edges[:, 1]
+    _, first, uses = np.unique(keys, return_index=True, return_counts=True)
     problems = []
-    open_edges = edges[uses == 1]
-    if len(open_edges):
-        where = mesh.vertices[open_edges[0]].mean(axis=0)
+    if np.any(uses == 1):
+        where = mesh.vertices[edges[first[uses == 1][0]]].mean(axis=0)
         problems.append(
-            f"{len(open_edges)} open edge(s) used by one triangle only (a gap in the surface, "
-            f"e.g. near ({where[0]:.4g}, {where[1]:.4g}, {where[2]:.4g}) in file units)"
+            f"{int(np.sum(uses == 1))} open edge(s) used by one triangle only (a gap in the "
+            f"surface, e.g. near ({where[0]:.4g}, {where[1]:.4g}, {where[2]:.4g}) in file units)"
         )
     if np.any(uses > 2):
         problems.append(f"{int(np.sum(uses > 2))} edge(s) shared by more than two triangles")
-    if not problems and not mesh.is_watertight:
-        problems.append("the surface is not closed")
-    return problems
+    return problems or ["the surface is not closed"]
 
 
 # ---------------------------------------------------------------- frames and masses
@@ -238,6 +239,8 @@ def to_object_axes(mesh: trimesh.Trimesh, scale: float, grasp_axis: str) -> trim
 def held_body(mesh: trimesh.Trimesh, warnings: list[str]) -> tuple[trimesh.Trimesh, int]:
     """The largest separate body (the fingers hold one); a body with inner cavity shells
     stays whole."""
+    if mesh.body_count <= 1:  # connected vertices: cheaper than splitting
+        return mesh, 1
     bodies = mesh.split(only_watertight=False)
     if len(bodies) <= 1 or any(b.volume < 0 for b in bodies):
         return mesh, max(len(bodies), 1)
@@ -346,21 +349,24 @@ def cut_holes(piece: sg.Polygon, warnings: list[str]) -> sg.Polygon:
 
 
 def drop_straight_vertices(ring: np.ndarray, tol: float = STRAIGHT_TOLERANCE) -> np.ndarray:
-    """(N, 2) closed ring without vertices lying on the line through their neighbours."""
-    pts = list(ring)
-    changed = True
-    while changed and len(pts) > 3:
-        changed = False
-        for i in range(len(pts)):
-            a, b, c = pts[i - 1], pts[i], pts[(i + 1) % len(pts)]
-            ac = c - a
-            length = float(np.hypot(*ac))
-            if length == 0 or abs(float(geometry.cross2(ac, b - a))) / length < tol:
-                if length == 0 or 0.0 <= float(np.dot(b - a, ac)) <= length**2:
-                    pts.pop(i)
-                    changed = True
-                    break
-    return np.asarray(pts)
+    """(N, 2) closed ring without vertices lying on the segment between their neighbours
+    (a finely tessellated flat face leaves many in a section)."""
+    pts = np.asarray(ring, dtype=float)
+    while len(pts) > 3:
+        a, c = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
+        ac, ab = c - a, pts - a
+        length = np.hypot(ac[:, 0], ac[:, 1])
+        off = np.abs(geometry.cross2(ac, ab)) / np.where(length > 0, length, 1.0)
+        along = np.einsum("ij,ij->i", ab, ac)
+        straight = (length == 0) | ((off < tol) & (along >= 0) & (along <= length**2))
+        # Drop no two neighbours at once (each test assumed its neighbours stay).
+        even = np.arange(len(pts)) % 2 == 0
+        even[-1] &= len(pts) % 2 == 0
+        drop = straight & even if np.any(straight & even) else straight & ~even
+        if not drop.any() or len(pts) - drop.sum() < 3:
+            break
+        pts = pts[~drop]
+    return pts
 
 
 def profile_of(part: sg.Polygon, warnings: list[str]) -> tuple[np.ndarray, float]:

@@ -352,6 +352,10 @@ def _api_router() -> APIRouter:
                 )
         except ScenarioError as exc:
             raise InputError(exc.errors, kind="invalid mesh") from None
+        except Exception as exc:  # a file that passes the checks but trimesh cannot section
+            log.warning("from-mesh failed", exc_info=True)
+            reason = f"the mesh could not be processed ({type(exc).__name__}: {exc})"
+            raise InputError([("file", reason)], kind="invalid mesh") from None
         finally:
             await file.close()
         return {"scenario": made.scenario.spec, "report": made.report}

@@ -297,3 +297,15 @@ def test_chosen_grip_holds_the_part_at_start_and_goal(part):
     scenario = made(meshes[part], "obj", density=1200.0).scenario
     margins = StablePushModel(scenario).hold_margins(np.stack([scenario.start, scenario.goal]))
     assert margins.min() == pytest.approx(1 - 1 / 4.5, abs=0.02), margins
+
+
+def test_finely_tessellated_flat_faces_give_the_same_profile():
+    """A CAD export cuts flat faces into many triangles: the section then has many vertices
+    on each straight edge, and the profile must still be the four corners."""
+    box = trimesh.creation.box((0.1, 0.025, 0.025))
+    fine = box.subdivide_to_size(0.002)
+    assert len(fine.faces) > 2000
+    coarse, dense = made(box, "obj", density=2700), made(fine, "obj", density=2700)
+    assert dense.report.profile_vertices == 4 and not dense.report.warnings
+    assert_profile(dense.scenario.spec.object.profile, coarse.scenario.spec.object.profile)
+    assert dense.scenario.inertia == pytest.approx(coarse.scenario.inertia, rel=1e-9)
