@@ -64,7 +64,8 @@ STRAIGHT_TOLERANCE = 1e-7
 PRISM_TOLERANCE = 1e-4
 """Relative area by which sections across the thickness may differ for a prism."""
 LARGE_PART = 1.0
-"""m: a part larger than this across is almost certainly in other units."""
+"""m: a part larger than this across is almost certainly in other units (and beyond the
+scenario's bounds)."""
 SMALL_PART = 1e-3
 
 DEFAULT_FINGER_RADIUS = 6e-3
@@ -547,12 +548,14 @@ def read_part(
         warnings.append("the mesh was inside out (its normals point inwards) and was inverted")
     mesh = to_object_axes(raw, UNITS[options.units], options.grasp_axis)
     size = float(np.max(mesh.extents))
-    if size > LARGE_PART:
-        warnings.append(
+    if size > LARGE_PART:  # the scenario's bounds would refuse every coordinate: say why
+        raise _refuse(
+            source,
+            "units",
             f"the part is {size:.4g} m across read in {options.units}: a part a gripper holds "
-            "is rarely over 1 m, so the file is almost certainly in mm (use units mm)"
+            f"is at most {LARGE_PART:g} m, so the file is almost certainly in mm (use units mm)",
         )
-    elif size < SMALL_PART:
+    if size < SMALL_PART:
         warnings.append(
             f"the part is {size * 1e3:.4g} mm across read in {options.units}: is the file in "
             "metres (use units m)?"
@@ -702,12 +705,15 @@ def scenario_from_mesh(
     warnings: list[str] = []
     part = read_part(data, source, options, max_bytes, warnings)
     sec = profile_section(part, options.offset, source, warnings)
-    document = scenario_document(source, options, part, sec, warnings)
+    hints = [("units", w) for w in warnings if "use units" in w]
+    try:
+        document = scenario_document(source, options, part, sec, warnings)
+    except ScenarioError as exc:
+        raise ScenarioError(exc.source, exc.errors + hints) from None
     try:
         scenario = parse_scenario(document, source=f"from mesh {source}")
     except ScenarioError as exc:  # fields of the document made: "scenario.<path>"
         made = [(f"scenario.{f}" if f != "(document)" else "scenario", r) for f, r in exc.errors]
-        hints = [("units", w) for w in warnings if "units" in w]
         raise ScenarioError(exc.source, made + hints) from None
     props, scale = part.props, UNITS[options.units]
     report = MeshReport(

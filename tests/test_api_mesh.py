@@ -72,12 +72,10 @@ def test_huge_upload_is_refused_at_once(api):
     assert stored(api) == before
 
 
-def test_mm_and_hole_are_answered_with_warnings(api):
+def test_mm_is_refused_and_a_hole_answered_with_a_warning(api):
     r = upload(api, stl(trimesh.creation.box((100.0, 25.0, 25.0))), density=2700)
-    if r.status_code == 200:  # read as metres: a 100 m part
-        assert any("almost certainly in mm" in w for w in r.json()["report"]["warnings"])
-    else:
-        assert r.status_code == 422 and "mm" in fields(r).get("units", ""), r.text
+    assert r.status_code == 422, r.text  # read as metres: a 100 m part
+    assert "almost certainly in mm" in fields(r)["units"]
     r = upload(api, stl(ring()), "ring.stl", density=1000)
     assert r.status_code == 200, r.text
     report = r.json()["report"]

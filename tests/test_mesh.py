@@ -191,15 +191,15 @@ def test_huge_file_is_refused_before_reading():
 
 def test_mm_file_read_as_metres_is_called_out():
     box_mm = trimesh.creation.box((100.0, 25.0, 25.0))
-    try:
-        result = scenario_from_mesh(stl(box_mm), "part.stl", MeshOptions(density=2700))
-    except ScenarioError as exc:  # physical bounds may refuse a 100 m part outright
-        assert any(f == "units" and "mm" in r for f, r in exc.errors), exc.errors
-    else:
-        assert any("almost certainly in mm" in w for w in result.report.warnings)
+    reason = refusal(stl(box_mm), "part.stl", density=2700)["units"]
+    assert "100 m across" in reason and "almost certainly in mm" in reason
     right = scenario_from_mesh(stl(box_mm), "part.stl", MeshOptions(density=2700, units="mm"))
     assert right.report.warnings == []
     assert right.scenario.spec.object.mass == pytest.approx(2700 * 0.1 * 0.025 * 0.025, 1e-6)
+    # A 0.8 mm part (a file in metres read as mm): no finger fits, and the error says why.
+    small = trimesh.creation.box((0.8, 0.25, 0.4))
+    errors = refusal(stl(small), "part.stl", mass=1e-3, units="mm")
+    assert "does not fit" in errors["fingers.radius"] and "use units m" in errors["units"]
 
 
 # ---------------------------------------------------------------- the command
@@ -244,10 +244,8 @@ def test_cli_mm_warning_and_out(tmp_path, capsys):
     mesh.write_bytes(stl(trimesh.creation.box((80.0, 25.0, 40.0))))
     out = tmp_path / "block.json"
     code, _, err = prepush(capsys, "scenario", "from-mesh", str(mesh), "--mass", "0.1")
-    if code == 0:
-        assert "almost certainly in mm" in err
-    else:
-        assert code == 2 and "units: " in err and "mm" in err, err
+    assert code == 2 and "units: the part is 80 m across" in err, err
+    assert not out.exists()
     code, _, err = prepush(
         capsys, "scenario", "from-mesh", str(mesh), "--units", "mm", "--mass", "0.1",
         "--out", str(out),
