@@ -10,13 +10,16 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -28,9 +31,81 @@ from planner.mechanics import geometry
 
 GRAVITY = 9.81
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Point2 = tuple[Finite, Finite]
-Pose = tuple[Finite, Finite, Finite]
+
+def _a_number(value: object) -> object:
+    # JSON users expect a number to be a number: no "7" for 7, no true for 1.
+    if isinstance(value, bool | str | bytes):
+        raise ValueError(f"must be a JSON number, not {type(value).__name__}")
+    return value
+
+
+Finite = Annotated[float, BeforeValidator(_a_number), Field(allow_inf_nan=False)]
+Int = Annotated[int, BeforeValidator(_a_number)]
+
+
+def bounded(
+    lo: float,
+    hi: float,
+    unit: str,
+    why: str,
+    *,
+    open_lo: bool = False,
+    open_hi: bool = False,
+    kind: type = float,
+) -> object:
+    """A number type with physical bounds [lo, hi] (``open_lo``/``open_hi``: excluded) and
+    the reason for them, stated in the JSON schema and in the error (DESIGN.md §6)."""
+    u = f" {unit}" if unit else ""
+    text = f"must be {'>' if open_lo else '>='} {lo:g}{u} and {'<' if open_hi else '<='} {hi:g}{u}"
+
+    def check(value: float) -> float:
+        low = value <= lo if open_lo else value < lo
+        high = value >= hi if open_hi else value > hi
+        if low or high:
+            raise ValueError(f"{text} ({why})")
+        return value
+
+    limits = {
+        "exclusiveMinimum" if open_lo else "minimum": lo,
+        "exclusiveMaximum" if open_hi else "maximum": hi,
+    }
+    base = Finite if kind is float else Int
+    return Annotated[base, AfterValidator(check), Field(json_schema_extra=limits)]
+
+
+# Physical bounds (DESIGN.md §6). Everything is SI; the reason goes into the error.
+MAX_EXTENT = 1.0
+"""m: coordinates in the object and gripper frames (a hand-held part fits in 1 m)."""
+MAX_PROFILE_VERTICES = 1000
+"""Vertices of a profile: work per validated request and per planner step is linear in it."""
+MIN_EDGE = 1e-6
+"""m: shorter profile edges have no usable normal."""
+Coordinate = bounded(
+    -MAX_EXTENT, MAX_EXTENT, "m", "positions within 1 m of the origin; a gripper is smaller"
+)
+Angle = bounded(-4 * math.pi, 4 * math.pi, "rad", "two turns either way")
+Length = bounded(1e-4, MAX_EXTENT, "m", "sizes from 0.1 mm to 1 m")
+Fraction = bounded(0.0, 1.0, "", "a fraction")
+Cost = bounded(0.0, 1e6, "", "a cost weight")
+FrictionCoefficient = bounded(
+    0.0, 5.0, "", "a dry friction coefficient; rubber on metal is about 1, sticky pads 2 to 3"
+)
+GripForce = bounded(1e-3, 5e3, "N", "from 1 mN to the 5 kN of an industrial gripper")
+Mass = bounded(1e-4, 100.0, "kg", "from 0.1 g to 100 kg in a hand")
+Inertia = bounded(1e-15, 100.0, "kg m^2", "a part of at most 100 kg and 1 m")
+Seed = bounded(0, 2**63 - 1, "", "a 64-bit random seed", kind=int)
+TimeLimit = bounded(0.0, 3600.0, "s", "at most an hour per plan", open_lo=True)
+MaxIterations = bounded(1, 10**9, "", "iterations of one plan", kind=int)
+MaxSwitchOvers = bounded(0, 1000, "", "switch-overs in one plan", kind=int)
+Margin = bounded(0.0, 1.0, "", "a friction fraction", open_hi=True)
+Point2 = tuple[Coordinate, Coordinate]
+Pose = tuple[Coordinate, Coordinate, Angle]
+Motion = tuple[
+    bounded(-0.1, 0.1, "m", "one quasi-static push step is small"),
+    bounded(-0.1, 0.1, "m", "one quasi-static push step is small"),
+    bounded(-math.pi, math.pi, "rad", "one push step turns less than half a turn"),
+]
+ShortText = Annotated[str, Field(max_length=256)]
 
 
 class _Model(BaseModel):
@@ -41,22 +116,35 @@ class ObjectSpec(_Model):
     """The grasped object: a prism whose profile lies in the XZ plane of its own frame."""
 
     profile: list[Point2] = Field(
-        min_length=3, description="Simple polygon (x, z) in the object frame, metres."
+        min_length=3,
+        max_length=MAX_PROFILE_VERTICES,
+        description="Simple polygon (x, z) in the object frame, metres.",
     )
-    thickness: Finite = Field(gt=0, description="Extent along Y between the fingers, m.")
-    mass: Finite = Field(gt=0, description="kg")
+    thickness: Length = Field(description="Extent along Y between the fingers, m.")
+    mass: Mass = Field(description="kg")
     com: Point2 | None = Field(None, description="Centre of mass; the profile centroid if unset.")
-    inertia: Finite | None = Field(
-        None, gt=0, description="Moment of inertia about Y through the COM, kg m^2."
+    inertia: Inertia | None = Field(
+        None, description="Moment of inertia about Y through the COM, kg m^2."
     )
-    mesh: str | None = Field(None, description="Optional display mesh (path under assets/).")
-    material: str | None = None
+    mesh: ShortText | None = Field(None, description="Optional display mesh (path under assets/).")
+    material: Annotated[str, Field(max_length=64)] | None = None
 
     @field_validator("profile")
     @classmethod
     def _simple(cls, profile: list[Point2]) -> list[Point2]:
-        if not geometry.is_simple(np.asarray(profile, dtype=float)):
+        points = np.asarray(profile, dtype=float)
+        edges = np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1)
+        if edges.min() < MIN_EDGE:
+            i = int(edges.argmin())
+            raise ValueError(
+                f"edge {i} is shorter than {MIN_EDGE:g} m (repeated vertex?): "
+                "an edge needs a length to have a normal"
+            )
+        if not geometry.is_simple(points):
             raise ValueError("profile must be a simple (non-self-intersecting) polygon")
+        size = points.max(axis=0) - points.min(axis=0)
+        if size.min() < 1e-4:
+            raise ValueError("the profile must be at least 0.1 mm across in x and in z")
         return profile
 
 
@@ -64,10 +152,12 @@ class FingerSpec(_Model):
     """Both finger pads: one circular patch, seen in XZ, fixed in the gripper frame."""
 
     center: Point2 = (0.0, 0.0)
-    radius: Finite = Field(gt=0, description="Patch radius, m.")
-    grip_force: Finite = Field(gt=0, description="Squeeze force of each finger, N.")
-    friction: Finite = Field(ge=0, description="Finger-object friction coefficient.")
-    rings: int = Field(2, ge=0, le=8, description="Rings of points around the centre point.")
+    radius: Length = Field(description="Patch radius, m.")
+    grip_force: GripForce = Field(description="Squeeze force of each finger, N.")
+    friction: FrictionCoefficient = Field(description="Finger-object friction coefficient.")
+    rings: bounded(0, 8, "", "ring k adds 6k points: 217 points at 8", kind=int) = Field(
+        2, description="Rings of points around the centre point."
+    )
 
 
 class PusherSpec(_Model):
@@ -76,8 +166,10 @@ class PusherSpec(_Model):
     name: str = Field(min_length=1, max_length=64)
     segment: tuple[Point2, Point2] | None = None
     point: Point2 | None = None
-    friction: Finite = Field(ge=0, description="Pusher-object friction coefficient.")
-    points: int = Field(5, ge=2, le=64, description="Point contacts along a segment.")
+    friction: FrictionCoefficient = Field(description="Pusher-object friction coefficient.")
+    points: bounded(2, 64, "", "a segment's cone is spanned by its end points", kind=int) = Field(
+        5, description="Point contacts along a segment."
+    )
 
     @model_validator(mode="after")
     def _one_geometry(self) -> PusherSpec:
@@ -89,67 +181,98 @@ class PusherSpec(_Model):
 
 
 class GoalTolerance(_Model):
-    position: Finite = Field(1e-3, gt=0, description="m")
-    angle: Finite = Field(math.radians(1.0), gt=0, description="rad")
+    position: bounded(1e-6, 0.1, "m", "from 1 um to 10 cm") = Field(1e-3, description="m")
+    angle: bounded(1e-6, math.pi, "rad", "up to half a turn") = Field(
+        math.radians(1.0), description="rad"
+    )
 
 
 class PlannerSettings(_Model):
     """T-RRT* settings (DESIGN.md §3); every field has a default."""
 
-    step: Finite = Field(1e-3, gt=0, description="Unit step length in the C-space metric, m.")
+    step: bounded(1e-5, 0.1, "m", "from 10 um to 10 cm per unit step") = Field(
+        1e-3, description="Unit step length in the C-space metric, m."
+    )
     goal_tolerance: GoalTolerance = GoalTolerance()
-    goal_bias: Finite = Field(0.1, ge=0, le=1)
-    max_switch_overs: int = Field(0, ge=0, description="Stop once a plan has at most this many.")
-    time_limit: Finite = Field(5.0, gt=0, description="s")
-    max_iterations: int = Field(200_000, ge=1)
-    max_nodes: int = Field(200_000, ge=10, description="Memory bound on the tree.")
-    seed: int = Field(0, ge=0)
-    rho: Finite | None = Field(None, gt=0, description="Length scale of theta in the metric.")
-    switch_cost: Finite = Field(1.0, ge=0)
-    keep_cost: Finite = Field(0.1, ge=0, description="Path cost per unit step.")
-    margin: Finite = Field(0.0, ge=0, lt=1, description="Friction fraction a step must spare.")
-    near_radius: Finite = Field(5e-3, gt=0, description="RRT* neighbourhood, m.")
-    keep_pusher_rate: Finite = Field(
-        0.4, ge=0, le=1, description="Random extensions that keep the parent's pusher."
+    goal_bias: Fraction = Field(0.1, description="Share of samples drawn at the goal.")
+    max_switch_overs: MaxSwitchOvers = Field(
+        0, description="Stop once a plan has at most this many."
     )
-    temperature: Finite = Field(
-        0.05, gt=0, description="Initial T-RRT temperature (per unit of normalised cost)."
+    time_limit: TimeLimit = Field(5.0, description="s")
+    max_iterations: MaxIterations = 200_000
+    max_nodes: bounded(10, 10**7, "", "about 1 kB of memory per node", kind=int) = Field(
+        200_000, description="Memory bound on the tree."
     )
-    temperature_rate: Finite = Field(2.0, gt=1)
-    max_fails: int = Field(20, ge=1, description="Transition fails before heating.")
-    theta_margin: Finite = Field(
-        math.pi / 4, ge=0, le=math.pi, description="Sampled theta beyond start and goal, rad."
+    seed: Seed = 0
+    rho: bounded(1e-4, MAX_EXTENT, "m", "a length scale of the object") | None = Field(
+        None, description="Length scale of theta in the metric."
+    )
+    switch_cost: Cost = 1.0
+    keep_cost: Cost = Field(0.1, description="Path cost per unit step.")
+    margin: Margin = Field(0.0, description="Friction fraction a step must spare.")
+    near_radius: bounded(1e-5, MAX_EXTENT, "m", "a neighbourhood in the C-space metric") = Field(
+        5e-3, description="RRT* neighbourhood, m."
+    )
+    keep_pusher_rate: Fraction = Field(
+        0.4, description="Random extensions that keep the parent's pusher."
+    )
+    temperature: bounded(0.0, 1e6, "", "a T-RRT temperature", open_lo=True) = Field(
+        0.05, description="Initial T-RRT temperature (per unit of normalised cost)."
+    )
+    temperature_rate: bounded(1.0, 100.0, "", "a heating factor", open_lo=True) = 2.0
+    max_fails: bounded(1, 10**6, "", "fails before heating", kind=int) = Field(
+        20, description="Transition fails before heating."
+    )
+    theta_margin: bounded(0.0, math.pi, "rad", "up to half a turn") = Field(
+        math.pi / 4, description="Sampled theta beyond start and goal, rad."
     )
     workspace: tuple[Point2, Point2] | None = Field(
         None, description="((xmin, zmin), (xmax, zmax)) bounds of the object origin, m."
     )
+
+    @field_validator("workspace")
+    @classmethod
+    def _ordered(cls, box: tuple[Point2, Point2] | None) -> tuple[Point2, Point2] | None:
+        if box is not None and not (box[0][0] < box[1][0] and box[0][1] < box[1][1]):
+            raise ValueError("workspace: (xmin, zmin) must be below (xmax, zmax)")
+        return box
 
 
 class ScenarioSpec(_Model):
     """The JSON document of a scenario."""
 
     name: str = Field(min_length=1, max_length=128)
-    description: str = ""
+    description: str = Field("", max_length=10_000)
     object: ObjectSpec
     fingers: FingerSpec
     pushers: list[PusherSpec] = Field(min_length=1, max_length=32)
     start: Pose = (0.0, 0.0, 0.0)
     goal: Pose
-    facets: int = Field(16, ge=3, le=256, description="Facets of sticking friction polygons.")
-    time_step: Finite = Field(0.1, gt=0, description="Quasi-dynamic step length h, s.")
-    stick_tolerance: Finite = Field(
-        1e-3, gt=0, lt=1, description="Relative speed below which a finger point sticks."
+    facets: bounded(3, 256, "", "facets of a friction polygon", kind=int) = Field(
+        16, description="Facets of sticking friction polygons."
     )
-    gravity: Finite = Field(GRAVITY, ge=0)
+    time_step: bounded(1e-4, 10.0, "s", "a quasi-dynamic step from 0.1 ms to 10 s") = Field(
+        0.1, description="Quasi-dynamic step length h, s."
+    )
+    stick_tolerance: bounded(1e-12, 1.0, "", "a relative speed", open_hi=True) = Field(
+        1e-3, description="Relative speed below which a finger point sticks."
+    )
+    gravity: bounded(0.0, 100.0, "m/s^2", "up to 10 g") = GRAVITY
     planner: PlannerSettings = PlannerSettings()
-    notes: dict[str, str] = Field(default_factory=dict)
+    notes: dict[Annotated[str, Field(max_length=64)], Annotated[str, Field(max_length=4000)]] = (
+        Field(default_factory=dict, max_length=64)
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> ScenarioSpec:
         profile = geometry.counter_clockwise(np.asarray(self.object.profile, dtype=float))
         names = [p.name for p in self.pushers]
-        if len(set(names)) != len(names):
-            raise ValueError("pushers: names must be unique")
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ValueError(
+                    f"pushers.{i}.name: {name[:64]!r} is also the name of pushers."
+                    f"{names.index(name)}; names must be unique"
+                )
         for i, pusher in enumerate(self.pushers):
             ends = pusher.segment if pusher.segment is not None else (pusher.point, None)
             a = np.asarray(ends[0], dtype=float)
@@ -176,12 +299,30 @@ class ScenarioSpec(_Model):
                     f"(it is {polygon.clearance(com)[0] * 1e3:.4g} mm off a profile "
                     f"{size * 1e3:.4g} mm across)"
                 )
-        if not grasp_on_profile(self, np.asarray(self.start, dtype=float), profile):
-            raise ValueError(
-                "fingers: the finger patch is not on the object at the start pose "
-                "(every point of the patch must lie inside the profile)"
-            )
+        polygon = geometry.Polygon(profile)
+        for pose in ("start", "goal"):
+            problem = _patch_problem(self.fingers, polygon, np.asarray(getattr(self, pose), float))
+            if problem is not None:
+                # Blame the pose, unless the patch does not fit where the start puts it.
+                field = "fingers.radius" if pose == "start" and "edge" in problem else pose
+                raise ValueError(f"{field}: at the {pose} pose {problem}")
         return self
+
+
+def _patch_problem(fingers: FingerSpec, polygon: geometry.Polygon, q: np.ndarray) -> str | None:
+    """Why the finger disc is not inside the profile at pose q (3,), or None if it is."""
+    c, s = math.cos(q[2]), math.sin(q[2])
+    dx, dz = fingers.center[0] - q[0], fingers.center[1] - q[1]
+    centre = np.array([[c * dx - s * dz, s * dx + c * dz]])  # R(theta)^T (f - o)
+    if not polygon.contains(centre)[0]:
+        return "the finger centre is off the object (the fingers must hold the object)"
+    gap = float(polygon.clearance(centre)[0])
+    if gap < fingers.radius:
+        return (
+            f"the finger patch (radius {fingers.radius * 1e3:.3g} mm) reaches past the "
+            f"profile: its centre is {gap * 1e3:.3g} mm from an edge"
+        )
+    return None
 
 
 def patch_on_profile(
@@ -276,10 +417,17 @@ def describe_validation_error(exc: ValidationError) -> list[tuple[str, str]]:
     """(field path, reason) pairs from a pydantic error, paths joined with dots."""
     out = []
     for err in exc.errors():
-        loc = ".".join(str(x) for x in err["loc"]) or "(document)"
+        loc = ".".join(str(x) for x in err["loc"])
         msg = err["msg"].removeprefix("Value error, ")
-        out.append((loc, msg))
+        named = _NAMED.match(msg) if err["type"] == "value_error" else None
+        if named:  # a model-level check that says which field it means: "goal: ..."
+            loc = f"{loc}.{named.group(1)}" if loc else named.group(1)
+            msg = named.group(2)
+        out.append((loc or "(document)", msg))
     return out
+
+
+_NAMED = re.compile(r"^([A-Za-z_]\w*(?:\.\w+)*): (.+)$", re.S)
 
 
 def parse_scenario(data: dict | str, source: str = "<document>") -> Scenario:

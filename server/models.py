@@ -22,11 +22,18 @@ from pydantic import (
 from planner.mesh import MeshReport
 from planner.plan import Plan
 from planner.scenario import (
-    Finite,
+    FrictionCoefficient,
+    GripForce,
+    Margin,
+    MaxIterations,
+    MaxSwitchOvers,
+    Motion,
     Pose,
     Scenario,
     ScenarioError,
     ScenarioSpec,
+    Seed,
+    TimeLimit,
     assets_dir,
     builtin_names,
     load_scenario,
@@ -38,7 +45,6 @@ FINAL_STATUSES: frozenset[str] = frozenset({"done", "failed", "cancelled", "inte
 # Absolute caps that the schema states; the server's configured limits (lower) are checked
 # in the handlers so that they can be set per deployment.
 HARD_MAX_BATCH = 10_000
-HARD_MAX_TIME_LIMIT = 3600.0
 
 
 def _known_builtin(name: str) -> str:
@@ -122,21 +128,20 @@ class ScenarioList(BaseModel):
 class Overrides(_Body):
     """Changes applied to the scenario before checking or planning (all optional)."""
 
+    # The scenario's own field types: the same bounds, with the same reasons, up front.
     start: Pose | None = Field(None, description="Start pose (x, z, theta), m and rad.")
     goal: Pose | None = Field(None, description="Goal pose (x, z, theta), m and rad.")
-    pusher_friction: Finite | None = Field(
-        None, ge=0, description="Friction coefficient given to every pusher."
+    pusher_friction: FrictionCoefficient | None = Field(
+        None, description="Friction coefficient given to every pusher."
     )
-    finger_friction: Finite | None = Field(None, ge=0, description="Finger-object friction.")
-    grip_force: Finite | None = Field(None, gt=0, description="Squeeze force per finger, N.")
-    seed: int | None = Field(None, ge=0, le=2**63 - 1, description="Planner random seed.")
-    time_limit: Finite | None = Field(
-        None, gt=0, le=HARD_MAX_TIME_LIMIT, description="Planning time budget, s."
-    )
-    max_iterations: int | None = Field(None, ge=1, le=10**9)
-    max_switch_overs: int | None = Field(None, ge=0, le=1000)
-    margin: Finite | None = Field(
-        None, ge=0, lt=1, description="Friction fraction every planned step must spare."
+    finger_friction: FrictionCoefficient | None = Field(None, description="Finger-object friction.")
+    grip_force: GripForce | None = Field(None, description="Squeeze force per finger, N.")
+    seed: Seed | None = Field(None, description="Planner random seed.")
+    time_limit: TimeLimit | None = Field(None, description="Planning time budget, s.")
+    max_iterations: MaxIterations | None = None
+    max_switch_overs: MaxSwitchOvers | None = None
+    margin: Margin | None = Field(
+        None, description="Friction fraction every planned step must spare."
     )
 
     def changes(self) -> dict[str, Any]:
@@ -163,7 +168,7 @@ class CheckRequest(Overrides):
 
     scenario: ScenarioInput
     pose: Pose = Field(description="Object pose q = (x, z, theta), m and rad.")
-    motion: Pose = Field(description="Small motion dq = (dx, dz, dtheta), m and rad.")
+    motion: Motion = Field(description="Small motion dq = (dx, dz, dtheta), m and rad.")
 
 
 class PusherAnswer(BaseModel):
@@ -275,13 +280,11 @@ class JobList(BaseModel):
 class Grid(_Body):
     """The cartesian product of the lists given (at least one)."""
 
-    pusher_friction: list[Annotated[Finite, Field(ge=0)]] | None = Field(
+    pusher_friction: list[FrictionCoefficient] | None = Field(
         None, min_length=1, max_length=HARD_MAX_BATCH
     )
-    grip_force: list[Annotated[Finite, Field(gt=0)]] | None = Field(
-        None, min_length=1, max_length=HARD_MAX_BATCH
-    )
-    finger_friction: list[Annotated[Finite, Field(ge=0)]] | None = Field(
+    grip_force: list[GripForce] | None = Field(None, min_length=1, max_length=HARD_MAX_BATCH)
+    finger_friction: list[FrictionCoefficient] | None = Field(
         None, min_length=1, max_length=HARD_MAX_BATCH
     )
 
@@ -478,8 +481,9 @@ def _override_field(path: str, reason: str, changes: dict[str, Any]) -> str | No
     name = _OVERRIDE_OF_PATH.get(path)
     if name is not None and name in changes:
         return name
-    if "start pose" in reason and "start" in changes:
-        return "start"
+    for pose in ("start", "goal"):
+        if f"{pose} pose" in reason and pose in changes:
+            return pose
     return None
 
 

@@ -102,7 +102,7 @@ def test_bad_check_inputs_name_the_field(api):
     spec["object"]["mass"] = -1
     r = api.post("/api/check", json={**ok, "scenario": spec})
     assert r.status_code == 422
-    assert "greater than 0" in fields(r)["scenario.object.mass"]
+    assert "must be >= 0.0001 kg" in fields(r)["scenario.object.mass"]
     spec = load_scenario(QUICK).spec.model_dump(mode="json")
     spec["pushers"][0]["segment"] = [[0.5, 0.5], [0.6, 0.6]]
     r = api.post("/api/check", json={**ok, "scenario": spec})

@@ -54,17 +54,17 @@ def test_the_base_document_is_valid():
 
 @pytest.mark.parametrize("mass", [0.0, -0.1])
 def test_non_positive_mass(mass):
-    assert_names(changed("object.mass", mass), "object.mass", "greater than 0")
+    assert_names(changed("object.mass", mass), "object.mass", "must be >= 0.0001 kg", "0.1 g")
 
 
 @pytest.mark.parametrize("path", ["fingers.friction", "pushers.0.friction", "pushers.2.friction"])
 def test_negative_friction(path):
-    assert_names(changed(path, -0.1), path, "greater than or equal to 0")
+    assert_names(changed(path, -0.1), path, "must be >= 0 and <= 5", "friction coefficient")
 
 
 def test_non_positive_grip_force_radius_thickness_and_step():
     for path in ("fingers.grip_force", "fingers.radius", "object.thickness", "time_step"):
-        assert_names(changed(path, 0.0), path, "greater than 0")
+        assert_names(changed(path, 0.0), path, "must be >=")
 
 
 def test_self_intersecting_profile():
@@ -106,13 +106,16 @@ def test_pusher_with_both_or_no_geometry():
 def test_duplicate_pusher_names():
     doc = box_doc()
     doc["pushers"][1]["name"] = "left"
-    assert_names(doc, "pushers", "unique")
+    assert_names(doc, "pushers.1.name", "unique", "pushers.0")
 
 
-def test_finger_patch_off_the_object_at_start():
-    assert_names(changed("start", [0.048, 0.0, 0.0]), "fingers", "not on the object")
+def test_finger_patch_off_the_object_at_start_or_goal():
+    assert_names(changed("start", [0.2, 0.0, 0.0]), "start", "off the object")
+    assert_names(changed("goal", [0.2, 0.0, 0.0]), "goal", "off the object")
+    # The patch overhangs an edge: the goal is blamed when the start is fine.
+    assert_names(changed("goal", [0.048, 0.0, 0.0]), "goal", "reaches past", "2 mm")
     # Too big a patch for the box's height.
-    assert_names(changed("fingers.radius", 0.02), "fingers", "not on the object")
+    assert_names(changed("fingers.radius", 0.02), "fingers.radius", "reaches past")
 
 
 @pytest.mark.parametrize(

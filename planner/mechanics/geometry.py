@@ -67,65 +67,32 @@ def polar_moment(profile: Array, about: Array) -> float:
     return float(ixx + izz)
 
 
-def _segments_cross(p1: Array, p2: Array, p3: Array, p4: Array) -> bool:
-    """True when the open segments p1p2 and p3p4 properly intersect or touch."""
-
-    def orient(a: Array, b: Array, c: Array) -> float:
-        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
-
-    d1, d2 = orient(p3, p4, p1), orient(p3, p4, p2)
-    d3, d4 = orient(p1, p2, p3), orient(p1, p2, p4)
-    if ((d1 > 0 > d2) or (d1 < 0 < d2)) and ((d3 > 0 > d4) or (d3 < 0 < d4)):
-        return True
-
-    def on_segment(a: Array, b: Array, c: Array, d: float) -> bool:
-        return (
-            abs(d) < 1e-15
-            and min(a[0], b[0]) <= c[0] <= max(a[0], b[0])
-            and min(a[1], b[1]) <= c[1] <= max(a[1], b[1])
-        )
-
-    return (
-        on_segment(p3, p4, p1, d1)
-        or on_segment(p3, p4, p2, d2)
-        or on_segment(p1, p2, p3, d3)
-        or on_segment(p1, p2, p4, d4)
-    )
-
-
 def is_simple(profile: Array) -> bool:
-    """True when no two non-adjacent edges of the closed polygon meet."""
+    """True when no two non-adjacent edges of the closed polygon meet (GEOS, through
+    shapely: O(n log n), where the pairwise test was quadratic in pure Python)."""
+    import shapely
+
     n = len(profile)
     if n < 3 or abs(signed_area(profile)) < 1e-15:
         return False
-    for i in range(n):
-        a, b = profile[i], profile[(i + 1) % n]
-        for j in range(i + 1, n):
-            if j == i or (j + 1) % n == i or j == (i + 1) % n:
-                continue
-            if _segments_cross(a, b, profile[j], profile[(j + 1) % n]):
-                return False
-    return True
+    return bool(shapely.LinearRing(profile).is_simple)
 
 
 def edge_of(profile: Array, p: Array, q: Array | None = None, tol: float = 1e-9) -> int | None:
     """Index i of the edge (profile[i], profile[i+1]) that contains point p (and q, if given),
     or None. The tolerance is a distance in metres."""
-    n = len(profile)
-    for i in range(n):
-        a, b = profile[i], profile[(i + 1) % n]
-        e = b - a
-        length = float(np.hypot(*e))
-        u = e / length
-
-        def on_edge(r: Array, a: Array = a, u: Array = u, length: float = length) -> bool:
-            s = float(np.dot(r - a, u))
-            off = abs(float(cross2(u, r - a)))
-            return off <= tol and -tol <= s <= length + tol
-
-        if on_edge(p) and (q is None or on_edge(q)):
-            return i
-    return None
+    a = np.asarray(profile, dtype=float)
+    e = np.roll(a, -1, axis=0) - a
+    length = np.hypot(e[:, 0], e[:, 1])
+    u = e / length[:, None]
+    on = np.ones(len(a), dtype=bool)
+    for r in (p,) if q is None else (p, q):
+        d = np.asarray(r, dtype=float) - a
+        s = (d * u).sum(axis=1)
+        off = np.abs(cross2(u, d))
+        on &= (off <= tol) & (s >= -tol) & (s <= length + tol)
+    hits = np.flatnonzero(on)
+    return int(hits[0]) if len(hits) else None
 
 
 def inward_normal(profile_ccw: Array, edge: int) -> tuple[Array, Array]:
