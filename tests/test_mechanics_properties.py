@@ -302,7 +302,7 @@ def test_translating_the_object_frame(data, doc, ex, ez):
     e = np.array([ex, ez])
     model = StablePushModel(parse_scenario(doc))
     moved = map_points(doc, lambda p: p + e)
-    moved["start"] = [-ex, -ez, 0.0]
+    moved["start"] = moved["goal"] = [-ex, -ez, 0.0]
     model_t = StablePushModel(parse_scenario(moved))
     q, dq = data.draw(motions(model.scenario))
     delta = -rot(q[2]) @ e  # new origin relative to the old one, gripper frame

@@ -15,7 +15,7 @@ from planner.bench import TABLE_II
 from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan, recheck
 from planner.planning import default_bounds, grasp_validator, plan_regrasp
-from planner.scenario import Scenario, ScenarioError, load_scenario
+from planner.scenario import ScenarioError, load_scenario
 from planner.search.trrt import TRRTSettings, TRRTStar
 
 REGRASPS = [name for name, _ in TABLE_II]
@@ -167,17 +167,13 @@ def test_cancel_stops_the_search_and_progress_is_reported():
     assert all(r.new_edges.shape[1:] == (2, 3) for r in reports if len(r.new_edges))
 
 
-def test_goal_off_the_object_is_a_clear_no_plan():
+def test_goal_off_the_object_is_refused_like_such_a_start():
     s = load_scenario("square-prism-offset-high-friction")
-    # The scenario refuses it, naming the goal (what `check` refuses, plans refuse) ...
+    # What `check` refuses, plans refuse: up front, naming the goal.
     with pytest.raises(ScenarioError) as err:
         s.with_changes(goal=[0.2, 0.0, 0.0])
     assert err.value.errors[0][0] == "goal"
-    # ... and the planner core, handed one anyway, answers "no plan" with the reason.
-    s = Scenario(s.spec.model_copy(update={"goal": (0.2, 0.0, 0.0)}))
-    plan = plan_regrasp(s)
-    assert not plan.found and "grasp" in plan.reason
-    assert "no plan found" in plan.summary()
+    assert "off the object" in err.value.errors[0][1]
 
 
 def test_unreachable_goal_ends_at_the_budget_with_no_plan():
