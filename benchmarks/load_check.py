@@ -1,7 +1,12 @@
 """Load check of ``prepush serve`` on loopback: many concurrent check requests and plan
-submissions at once; throughput, latency percentiles, and that no job was lost.
+submissions at once; throughput, latency percentiles, and that no job was lost. With
+``--hostile`` a second run adds a hostile mix beside the same normal one (profiles past
+the vertex cap and at it, full-size batches of an inline scenario with a long
+description, huge and non-finite numbers, malformed bodies): /api/health and /api/check
+percentiles under both, and the job store's size before and after each.
 
     .venv/bin/python benchmarks/load_check.py                 # starts its own server
+    .venv/bin/python benchmarks/load_check.py --hostile --checks 1000 --plans 20
     .venv/bin/python benchmarks/load_check.py --url http://127.0.0.1:8000
 
 Bounded in count and time (``--checks``, ``--plans``, ``--time-limit``, ``--deadline``).
@@ -75,7 +80,44 @@ def check_bodies(n: int, rng: np.random.Generator) -> list[dict]:
     return out
 
 
-async def run_load(url: str, args) -> dict:
+def circle(n: int, r: float = 0.02) -> list[list[float]]:
+    t = 2 * np.pi * np.arange(n) / n
+    return np.stack([r * np.cos(t), r * np.sin(t)], axis=1).tolist()
+
+
+def hostile_bodies(spec: dict, max_batch: int) -> list[tuple[str, str, bytes]]:
+    """(kind, path, raw body) of the hostile mix, one round."""
+    check = {"pose": [0, 0, 0], "motion": [1e-4, 0, 0]}
+    big = {**spec, "object": {**spec["object"], "profile": circle(4000)}}
+    ring = circle(1000)
+    mid = [(ring[0][0] + ring[1][0]) / 2, (ring[0][1] + ring[1][1]) / 2]
+    capped = {
+        **spec,
+        "object": {**spec["object"], "profile": ring},
+        "fingers": {**spec["fingers"], "radius": 0.005},
+        "pushers": [{"name": "p", "point": mid, "friction": 0.5}],
+        "goal": [0.0, 0.0, 0.0],
+    }
+    wordy = {**spec, "description": "x" * 10_000}
+    goals = [[0.0005 * (i % 20), 0.0, 0.0] for i in range(max_batch)]
+    out = [
+        ("profile 4000", "/api/check", {"scenario": big, **check}),
+        ("profile 1000", "/api/check", {"scenario": capped, **check}),
+        ("friction 1e300", "/api/check", {"scenario": QUICK, **check, "pusher_friction": 1e300}),
+        ("rho 1e-300", "/api/check", {"scenario": {**spec, "planner": {"rho": 1e-300}}, **check}),
+        (
+            "big batch",
+            "/api/batches",
+            {"scenario": wordy, "goals": goals, "time_limit": 0.05, "max_iterations": 20},
+        ),
+    ]
+    raw = [(k, path, json.dumps(b).encode()) for k, path, b in out]
+    raw.append(("not utf-8", "/api/check", b'{"scenario": "\xff"}'))
+    raw.append(("deep nesting", "/api/check", b"[" * 50_000))
+    return raw
+
+
+async def run_load(url: str, args, hostile: bool = False) -> dict:
     rec = Recorder()
     rng = np.random.default_rng(0)
     limits = httpx.Limits(max_connections=args.concurrency + 8)
@@ -117,9 +159,32 @@ async def run_load(url: str, args) -> dict:
                 await rec.call(client, "health", "GET", "/api/health")
                 await asyncio.sleep(0.05)
 
+        db_before = (await client.get("/api/health")).json().get("db_bytes")
+        attackers = []
+        if hostile:
+            spec = (await client.get(f"/api/scenarios/{QUICK}")).json()
+            max_batch = int((await client.get("/api/health")).json()["limits"]["max_batch"])
+            mix = hostile_bodies(spec, max_batch)
+
+            async def attacker(k: int) -> None:
+                for i in range(args.hostile_rounds):
+                    kind, path, raw = mix[(i + k) % len(mix)]
+                    r = await rec.call(
+                        client,
+                        f"hostile {kind}",
+                        "POST",
+                        path,
+                        content=raw,
+                        headers={"content-type": "application/json"},
+                    )
+                    if r is not None and r.status_code == 202 and path == "/api/batches":
+                        job_ids.extend(r.json()["jobs"])
+
+            attackers = [attacker(k) for k in range(4)]
+
         t0 = time.perf_counter()
         probe = asyncio.create_task(prober())
-        await asyncio.gather(submitter(), *(checker() for _ in range(args.concurrency)))
+        await asyncio.gather(submitter(), *(checker() for _ in range(args.concurrency)), *attackers)
         load_s = time.perf_counter() - t0
 
         # Wait for every plan to finish (bounded), polling their status.
@@ -149,6 +214,7 @@ async def run_load(url: str, args) -> dict:
         for job in final.values():
             outcomes[job["status"]] = outcomes.get(job["status"], 0) + 1
         found = sum(1 for j in final.values() if j["summary"].get("found"))
+        db_after = (await client.get("/api/health")).json().get("db_bytes")
         plan_times = [
             j["summary"]["planning_time_s"]
             for j in final.values()
@@ -184,6 +250,15 @@ async def run_load(url: str, args) -> dict:
                 round(float(np.median(plan_times)), 4) if plan_times else None
             ),
         },
+        "hostile": {
+            kind.removeprefix("hostile "): {
+                "latency": percentiles(rec.latency[kind]),
+                "status": rec.status.get(kind, {}),
+            }
+            for kind in rec.latency
+            if kind.startswith("hostile ")
+        },
+        "db_bytes": {"before": db_before, "after": db_after},
         "load_phase_s": round(load_s, 2),
         "total_s": round(total_s, 2),
         "transport_errors": rec.errors[:10],
@@ -246,6 +321,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--deadline", type=float, default=180.0, help="give up after this, s")
     p.add_argument("--workers", type=int, help="planner processes of the server started")
     p.add_argument("--json", metavar="FILE", help="write the report as JSON")
+    p.add_argument(
+        "--hostile", action="store_true", help="a second run with the hostile mix beside"
+    )
+    p.add_argument(
+        "--hostile-rounds", type=int, default=20, help="hostile requests per attacker (4 of them)"
+    )
     args = p.parse_args(argv)
     if not (0 < args.checks <= 100_000 and 0 <= args.plans <= 2_000):
         p.error("--checks must be 1..100000 and --plans 0..2000")
@@ -263,22 +344,34 @@ def main(argv: list[str] | None = None) -> int:
         db = Path(tmp.name) / "load.db"
         proc, url = start_server(db, args.workers, Path(tmp.name) / "server.log")
     try:
-        report = asyncio.run(run_load(url, args))
+        reports = {"normal": asyncio.run(run_load(url, args))}
+        if args.hostile:
+            reports["hostile"] = asyncio.run(run_load(url, args, hostile=True))
         if db is not None:
             # Every job the server accepted is in the database.
             with sqlite3.connect(db) as con:
                 ids = {r[0] for r in con.execute("SELECT id FROM jobs")}
-            report["jobs"]["in_database"] = len(ids & set(report["_job_ids"]))
-            if report["jobs"]["in_database"] != report["jobs"]["submitted"]:
-                report["jobs"]["lost"] += report["jobs"]["submitted"] - len(
-                    ids & set(report["_job_ids"])
+            for report in reports.values():
+                report["jobs"]["in_database"] = len(ids & set(report["_job_ids"]))
+                report["jobs"]["lost"] += (
+                    report["jobs"]["submitted"] - report["jobs"]["in_database"]
                 )
     finally:
         if proc is not None:
             stop_server(proc)
         if tmp is not None:
             tmp.cleanup()
-    report.pop("_job_ids")
+    bad = False
+    for name, report in reports.items():
+        report.pop("_job_ids")
+        print(f"== {name} mix")
+        bad |= print_report(report)
+    if args.json:
+        Path(args.json).write_text(json.dumps(reports, indent=1))
+    return 1 if bad else 0
+
+
+def print_report(report: dict) -> bool:
     c, s, h, j = (
         report["checks"],
         report["submissions"],
@@ -297,8 +390,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"health (while loaded): p50 {h['latency']['p50_ms']} ms, p95 {h['latency']['p95_ms']} "
-        f"ms, p99 {h['latency']['p99_ms']} ms"
+        f"ms, p99 {h['latency']['p99_ms']} ms, max {h['latency']['max_ms']} ms"
     )
+    for kind, v in report["hostile"].items():
+        print(
+            f"hostile {kind:15s} n {v['latency']['n']:4d}  p50 {v['latency']['p50_ms']} ms  "
+            f"p99 {v['latency']['p99_ms']} ms  status {v['status']}"
+        )
+    db = report["db_bytes"]
+    print(f"db size: {db['before']} -> {db['after']} bytes")
     print(
         f"jobs:    {j['submitted']} submitted, {j['finished']} finished {j['outcomes']}, "
         f"{j['found']} found, {j['unfinished_at_deadline']} unfinished, lost = {j['lost']}"
@@ -308,10 +408,8 @@ def main(argv: list[str] | None = None) -> int:
         f"time:    load phase {report['load_phase_s']} s, total {report['total_s']} s; "
         f"5xx {report['server_errors']}, transport errors {len(report['transport_errors'])}"
     )
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1))
     bad = j["lost"] or report["server_errors"] or report["transport_errors"]
-    return 1 if bad or j["unfinished_at_deadline"] else 0
+    return bool(bad or j["unfinished_at_deadline"])
 
 
 if __name__ == "__main__":

@@ -10,21 +10,19 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import json
 import logging
 import math
-import re
 import threading
-from collections.abc import AsyncIterator
 from importlib import metadata
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, FastAPI, File, Form, Query, Request, UploadFile
+from fastapi import APIRouter, FastAPI, File, Form, Header, Query, Request, UploadFile
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+from fastapi_offline import FastAPIOffline
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -53,14 +51,23 @@ from server.models import (
     ScenarioSummary,
     apply_overrides,
     builtin_scenario,
+    prepare_rows,
     resolve_scenario,
 )
-from server.workers import JobManager, QueueFullError, prepare_jobs
+from server.sse import KEEP_ALIVE_S, EventStreams
+from server.validation import (
+    add_body_schemas,
+    field_errors,
+    json_body,
+    validated,
+)
+from server.workers import JobManager, QueueFullError
 
 log = logging.getLogger("uvicorn.error")
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
+DEFAULT_RETENTION: dict[str, Any] = {"keep_days": 30.0, "max_jobs": 100_000}
 DEFAULT_LIMITS = {
     "max_time_limit": 60.0,
     "max_batch": 200,
@@ -72,10 +79,16 @@ MESH_ROUTE = "/api/scenarios/from-mesh"
 MULTIPART_OVERHEAD = 64 << 10
 
 _ERRORS = {
+    400: {"model": ErrorResponse, "description": "Malformed request (or a Host not served)."},
     404: {"model": ErrorResponse, "description": "No such resource."},
-    413: {"model": ErrorResponse, "description": "Request body too large."},
     422: {"model": ErrorResponse, "description": "Invalid input: the fields and reasons."},
 }
+_BODY_ERRORS = {
+    413: {"model": ErrorResponse, "description": "Request body too large."},
+    415: {"model": ErrorResponse, "description": "The body is not application/json."},
+}
+_LOCATION = {"Location": {"description": "The new resource's URL.", "schema": {"type": "string"}}}
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 _JOB_ID = Annotated[str, PathParam(min_length=1, max_length=64, description="Job id.")]
 _BATCH_ID = Annotated[str, PathParam(min_length=1, max_length=64, description="Batch id.")]
 
@@ -92,44 +105,9 @@ def _error(status: int, kind: str, errors: list[tuple[str | None, str]]) -> JSON
     return JSONResponse(body, status_code=status)
 
 
-_TAGS = {"name", "inline"}
-_PREFIXED = re.compile(r"^([A-Za-z_]\w*(?:\.\w+)*): (.+)$", re.S)
-
-
-def _field_of(loc: tuple | list) -> str:
-    parts = [str(p) for p in loc]
-    if parts and parts[0] == "body":
-        parts = parts[1:]
-    out: list[str] = []
-    for i, p in enumerate(parts):
-        # The scenario union's branch tags ('name' / 'inline') are not fields.
-        if p in _TAGS and i > 0 and parts[i - 1] == "scenario":
-            continue
-        if p.startswith("function-") or p.startswith("tagged-union"):
-            continue
-        out.append(p)
-    return ".".join(out) or "body"
-
-
 def _validation_errors(exc: RequestValidationError) -> list[tuple[str | None, str]]:
-    out: list[tuple[str | None, str]] = []
-    for err in exc.errors():
-        field = _field_of(err.get("loc", ()))
-        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-        if err.get("type") == "json_invalid":
-            ctx = err.get("ctx") or {}
-            msg = f"the body is not valid JSON ({ctx.get('error', msg)})"
-            field = "body"
-        elif err.get("type") == "missing" and field == "body":
-            msg = "a JSON body is required"
-        else:
-            m = _PREFIXED.match(msg)
-            if m and err.get("type") == "value_error":
-                # Model-level checks say which field they mean: "pushers.0.segment: ..."
-                field = f"{field}.{m.group(1)}" if field != "body" else m.group(1)
-                msg = m.group(2)
-        out.append((field, msg))
-    return out
+    """Path and query parameters (bodies go through :func:`server.validation.validated`)."""
+    return field_errors(list(exc.errors()))
 
 
 def _install_error_handlers(app: FastAPI) -> None:
@@ -147,7 +125,13 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
-        kind = {404: "not found", 405: "method not allowed"}.get(exc.status_code, "error")
+        kind = {
+            400: "malformed request",
+            404: "not found",
+            405: "method not allowed",
+            413: "request body too large",
+            415: "unsupported media type",
+        }.get(exc.status_code, "error")
         response = _error(exc.status_code, kind, [(None, str(exc.detail))])
         for k, v in (exc.headers or {}).items():
             response.headers[k] = v
@@ -217,6 +201,51 @@ class BodyLimitMiddleware:
         await response(scope, receive, send)
 
 
+class HostAllowListMiddleware:
+    """Answer only requests whose ``Host`` is one this server is reached by (a web page
+    that rebinds its own DNS name to 127.0.0.1 otherwise reaches a loopback server). A 400
+    in the error shape; a websocket is closed before it opens."""
+
+    def __init__(self, app: ASGIApp, hosts: list[str]):
+        self.app = app
+        self.hosts = {h.lower().strip("[]") for h in hosts}
+        self.any = "*" in self.hosts
+
+    @staticmethod
+    def host_name(value: str) -> str:
+        value = value.strip().lower()
+        if value.startswith("["):  # [::1]:8000
+            return value[1 : value.find("]")] if "]" in value else value
+        return value.rsplit(":", 1)[0] if value.count(":") == 1 else value
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self.any or scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        raw = dict(scope.get("headers") or []).get(b"host", b"").decode("latin-1")
+        if self.host_name(raw) in self.hosts:
+            await self.app(scope, receive, send)
+            return
+        if scope["type"] == "websocket":
+            await send({"type": "websocket.close", "code": 1008})
+            return
+        reason = (
+            f"this server answers to {', '.join(sorted(self.hosts))}, not {raw[:100]!r} "
+            "(start it with --host NAME, or set PREPUSH_ALLOWED_HOSTS, to add a name)"
+        )
+        await _error(400, "host not allowed", [("header.host", reason)])(scope, receive, send)
+
+
+def allowed_hosts(host: str, extra: str | None = None) -> list[str]:
+    """Loopback names, the address the server binds (unless it is every interface, where
+    any name goes unless ``extra``, PREPUSH_ALLOWED_HOSTS, lists them) and ``extra``."""
+    names = list(LOOPBACK_HOSTS)
+    listed = [h.strip() for h in (extra or "").split(",") if h.strip()]
+    if host in ("0.0.0.0", "::", ""):
+        return names + listed if listed else ["*"]
+    return [*names, host, *listed]
+
+
 # ============================================================================ helpers
 
 
@@ -238,10 +267,15 @@ _MODELS_LOCK = threading.Lock()
 _MODELS_MAX = 64
 
 
-def _model_for(scenario) -> StablePushModel:
+_NOT_MECHANICS = {"name", "description", "notes", "start", "goal", "planner"}
+
+
+def _model_for(scenario, *, to_refuse: bool = False) -> StablePushModel:
     """The mechanics of a scenario, cached by its document (``check`` does not mutate the
-    model, so threads share it)."""
-    key = scenario.spec.model_dump_json()
+    model, so threads share it). ``to_refuse``: only to see whether they can be built, so
+    cached by the mechanics' part of the document (a batch of goals builds them once)."""
+    key = scenario.spec.model_dump_json(exclude=_NOT_MECHANICS if to_refuse else None)
+    key = ("refuse:" if to_refuse else "") + key
     with _MODELS_LOCK:
         model = _MODELS.get(key)
         if model is not None:
@@ -253,6 +287,50 @@ def _model_for(scenario) -> StablePushModel:
         while len(_MODELS) > _MODELS_MAX:
             _MODELS.popitem(last=False)
     return model
+
+
+def _mechanics_of(scenario, field: str = "scenario", to_refuse: bool = False) -> StablePushModel:
+    """The scenario's mechanics, or an :class:`InputError` saying why they cannot be
+    built (the same refusal for ``check``, ``plans`` and ``batches``)."""
+    try:
+        return _model_for(scenario, to_refuse=to_refuse)
+    except Exception as exc:  # a scenario that passes its schema but not the mechanics
+        log.warning("mechanics refused a scenario", exc_info=True)
+        raise InputError(
+            [(field, f"the mechanics cannot use this scenario: {_shorten(exc)}")]
+        ) from None
+
+
+def _shorten(exc: BaseException, limit: int = 300) -> str:
+    text = str(exc) or type(exc).__name__
+    return text if len(text) <= limit else text[:limit] + "…"
+
+
+def _check(body: CheckRequest) -> dict[str, Any]:
+    scenario = resolve_scenario(body.scenario)
+    changes = body.model_dump(exclude_none=True, exclude={"scenario", "pose", "motion"})
+    scenario = apply_overrides(scenario, changes)
+    model = _mechanics_of(scenario)
+    try:
+        answer = model.check(np.asarray(body.pose, dtype=float), np.asarray(body.motion, float))
+    except Exception as exc:  # inputs that pass the schema but the mechanics refuse
+        log.warning("check failed", exc_info=True)
+        raise InputError(
+            [("motion", f"the mechanics could not evaluate this motion: {_shorten(exc)}")]
+        ) from None
+    return _clean(answer.to_dict())
+
+
+def _prepare(scenario, items, limits, prefix) -> list[dict[str, Any]]:
+    """Rows to queue, each scenario validated and its mechanics built (what ``check``
+    refuses is refused here too, up front)."""
+    return prepare_rows(
+        scenario,
+        items,
+        max_time_limit=limits["max_time_limit"],
+        field_prefix=prefix,
+        check=lambda sc, pre: _mechanics_of(sc, field=f"{pre}scenario", to_refuse=True),
+    )
 
 
 def _job_response(job: dict[str, Any]) -> dict[str, Any]:
@@ -288,7 +366,9 @@ def _api_router() -> APIRouter:
             "status": "ok",
             "version": version,
             "db": str(jobs.store.path),
+            "db_bytes": jobs.store.size_bytes(),
             "limits": request.app.state.limits,
+            "retention": request.app.state.retention,
             **jobs.stats(),
         }
 
@@ -362,28 +442,16 @@ def _api_router() -> APIRouter:
 
     # ------------------------------------------------------------------ check
 
-    @api.post("/check", response_model=CheckResponse, tags=["mechanics"])
-    def check(body: CheckRequest) -> dict[str, Any]:
+    @api.post(
+        "/check",
+        response_model=CheckResponse,
+        responses=_BODY_ERRORS,
+        openapi_extra=json_body(CheckRequest),
+        tags=["mechanics"],
+    )
+    async def check(request: Request) -> dict[str, Any]:
         """Is the motion from the pose a stable push? The answer of ``prepush check``."""
-        scenario = resolve_scenario(body.scenario)
-        changes = body.model_dump(exclude_none=True, exclude={"scenario", "pose", "motion"})
-        scenario = apply_overrides(scenario, changes)
-        try:
-            answer = _model_for(scenario).check(
-                np.asarray(body.pose, dtype=float), np.asarray(body.motion, dtype=float)
-            )
-        except Exception as exc:  # inputs that pass the schema but the mechanics refuse
-            log.warning("check failed", exc_info=True)
-            raise InputError(
-                [
-                    (
-                        "scenario",
-                        "the mechanics could not evaluate this scenario and motion "
-                        f"({type(exc).__name__}: {exc})",
-                    )
-                ]
-            ) from None
-        return _clean(answer.to_dict())
+        return await validated(request, CheckRequest, _check)
 
     # ------------------------------------------------------------------ plans
 
@@ -391,17 +459,26 @@ def _api_router() -> APIRouter:
         "/plans",
         status_code=202,
         response_model=JobSubmitted,
-        responses={429: {"model": ErrorResponse, "description": "Queue full."}},
+        responses={
+            202: {"description": "Queued.", "headers": _LOCATION},
+            429: {"model": ErrorResponse, "description": "Queue full."},
+            **_BODY_ERRORS,
+        },
+        openapi_extra=json_body(PlanRequest),
         tags=["plans"],
     )
-    async def submit_plan(body: PlanRequest, request: Request, response: Response):
+    async def submit_plan(request: Request, response: Response):
         """Queue a plan; follow it at ``/api/plans/{id}`` or ``/api/plans/{id}/events``."""
-        scenario = resolve_scenario(body.scenario)
-        changes = body.model_dump(exclude_none=True, exclude={"scenario"})
+        limits = request.app.state.limits
+
+        def prepare(body: PlanRequest) -> list[dict[str, Any]]:
+            scenario = resolve_scenario(body.scenario)
+            changes = body.model_dump(exclude_none=True, exclude={"scenario"})
+            return _prepare(scenario, [changes], limits, None)
+
+        rows = await validated(request, PlanRequest, prepare)
         jobs = manager(request)
-        _, ids = jobs.submit_many(
-            scenario, [changes], max_time_limit=request.app.state.limits["max_time_limit"]
-        )
+        _, ids = jobs.submit_prepared(rows[0]["scenario_name"], rows)
         job = jobs.get(ids[0], with_plan=False)
         assert job is not None
         url = f"/api/plans/{ids[0]}"
@@ -459,30 +536,22 @@ def _api_router() -> APIRouter:
         },
         tags=["plans"],
     )
-    async def plan_events(job_id: _JOB_ID, request: Request) -> StreamingResponse:
-        """Server-sent events while the job runs; a finished job gives status and done."""
-        sub = manager(request).subscribe(job_id)
-        if sub is None:
+    async def plan_events(
+        job_id: _JOB_ID,
+        request: Request,
+        last_event_id: Annotated[
+            str | None,
+            Header(max_length=64, description="Resume after this event (sent by EventSource)."),
+        ] = None,
+    ) -> StreamingResponse:
+        """Server-sent events while the job runs; a finished job gives status and done.
+        Every event has an ``id``; reconnecting with ``Last-Event-ID`` within 30 s resumes
+        right after it (else the stream starts over with a ``status`` snapshot)."""
+        stream = request.app.state.streams.open(manager(request), job_id, last_event_id)
+        if stream is None:
             raise _not_found("plan job", "path.job_id", job_id)
-
-        async def stream() -> AsyncIterator[str]:
-            try:
-                yield "retry: 2000\n\n"
-                while True:
-                    try:
-                        ev = await sub.next(timeout=15.0)
-                    except StopAsyncIteration:
-                        break
-                    if ev is None:
-                        yield ": keep-alive\n\n"
-                        continue
-                    data = json.dumps(ev["data"], separators=(",", ":"))
-                    yield f"event: {ev['event']}\ndata: {data}\n\n"
-            finally:
-                sub.close()
-
         return StreamingResponse(
-            stream(),
+            stream,
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
@@ -492,22 +561,20 @@ def _api_router() -> APIRouter:
         response_model=Job,
         responses={
             202: {"model": Job, "description": "Cancel sent; the job is still stopping."},
-            409: {"model": ErrorResponse, "description": "The job already finished."},
+            204: {"description": "The finished job was deleted, its plan with it."},
         },
         tags=["plans"],
     )
-    async def cancel_plan(job_id: _JOB_ID, request: Request, response: Response):
-        """Cancel a queued or running job; waits up to 2 s for it to stop."""
+    async def delete_plan(job_id: _JOB_ID, request: Request, response: Response):
+        """Cancel a queued or running job (waits up to 2 s for it to stop; the job stays,
+        cancelled); delete a finished one, plan and all (204)."""
         jobs = manager(request)
         job = jobs.get(job_id, with_plan=False)
         if job is None:
             raise _not_found("plan job", "path.job_id", job_id)
         if job["status"] in FINAL_STATUSES:
-            raise InputError(
-                [("path.job_id", f"job {job_id!r} already finished (status {job['status']})")],
-                status=409,
-                kind="already finished",
-            )
+            await asyncio.to_thread(jobs.store.delete, job_id)
+            return Response(status_code=204)
         jobs.cancel(job_id)
         if not await jobs.wait(job_id, timeout=2.0):
             response.status_code = 202
@@ -521,36 +588,39 @@ def _api_router() -> APIRouter:
         "/batches",
         status_code=202,
         response_model=BatchSubmitted,
-        responses={429: {"model": ErrorResponse, "description": "Queue full."}},
+        responses={
+            202: {"description": "Queued.", "headers": _LOCATION},
+            429: {"model": ErrorResponse, "description": "Queue full."},
+            **_BODY_ERRORS,
+        },
+        openapi_extra=json_body(BatchRequest),
         tags=["batches"],
     )
-    async def submit_batch(body: BatchRequest, request: Request, response: Response):
+    async def submit_batch(request: Request, response: Response):
         """Many plans at once: ``items`` (overrides each), ``goals``, or a ``grid``."""
         limits = request.app.state.limits
-        size = body.size()
-        kind = "items" if body.items is not None else "goals" if body.goals else "grid"
-        if size > limits["max_batch"]:
-            raise InputError(
-                [
-                    (
-                        kind,
-                        f"a batch of {size} plans exceeds this server's maximum of "
-                        f"{limits['max_batch']}",
-                    )
-                ]
-            )
-        scenario = resolve_scenario(body.scenario)
-        # Validating many overrides takes a while: not on the event loop.
-        rows = await asyncio.to_thread(
-            prepare_jobs,
-            scenario,
-            body.item_changes(),
-            max_time_limit=limits["max_time_limit"],
-            field_prefix=lambda i: f"{kind}.{i}.",
-        )
-        batch_id, ids = manager(request).submit_prepared(
-            scenario.name, rows, batch_request=body.model_dump(mode="json", exclude_none=True)
-        )
+
+        def prepare(body: BatchRequest) -> tuple[str, list[dict[str, Any]], dict[str, Any]]:
+            size = body.size()
+            kind = "items" if body.items is not None else "goals" if body.goals else "grid"
+            if size > limits["max_batch"]:
+                raise InputError(
+                    [
+                        (
+                            kind,
+                            f"a batch of {size} plans exceeds this server's maximum of "
+                            f"{limits['max_batch']}",
+                        )
+                    ]
+                )
+            scenario = resolve_scenario(body.scenario)
+            # The common overrides first: their errors name the top-level field.
+            _prepare(scenario, [body.common_changes()], limits, None)
+            rows = _prepare(scenario, body.item_changes(), limits, lambda i: f"{kind}.{i}.")
+            return scenario.name, rows, body.model_dump(mode="json", exclude_none=True)
+
+        name, rows, request_doc = await validated(request, BatchRequest, prepare)
+        batch_id, ids = manager(request).submit_prepared(name, rows, batch_request=request_doc)
         url = f"/api/batches/{batch_id}"
         response.headers["Location"] = url
         return {"id": batch_id, "size": len(ids), "jobs": ids, "url": url}
@@ -563,12 +633,24 @@ def _api_router() -> APIRouter:
             raise _not_found("batch", "path.batch_id", batch_id)
         return _batch_response(batch)
 
-    @api.delete("/batches/{batch_id}", response_model=Batch, tags=["batches"])
-    async def cancel_batch(batch_id: _BATCH_ID, request: Request) -> dict[str, Any]:
-        """Cancel every item not finished yet."""
-        batch = manager(request).cancel_batch(batch_id)
+    @api.delete(
+        "/batches/{batch_id}",
+        response_model=Batch,
+        responses={204: {"description": "The finished batch was deleted, jobs and all."}},
+        tags=["batches"],
+    )
+    async def delete_batch(batch_id: _BATCH_ID, request: Request):
+        """Cancel every item not finished yet; a batch whose items are all finished is
+        deleted, with its jobs and plans (204)."""
+        jobs = manager(request)
+        batch = jobs.get_batch(batch_id)
         if batch is None:
             raise _not_found("batch", "path.batch_id", batch_id)
+        if all(item["status"] in FINAL_STATUSES for item in batch["items"]):
+            if await asyncio.to_thread(jobs.store.delete_batch, batch_id):
+                return Response(status_code=204)
+        batch = jobs.cancel_batch(batch_id)
+        assert batch is not None
         return _batch_response(batch)
 
     return api
@@ -633,9 +715,15 @@ def create_app(
     max_body: int = DEFAULT_LIMITS["max_body"],
     max_queued: int = DEFAULT_LIMITS["max_queued"],
     max_mesh: int = DEFAULT_LIMITS["max_mesh"],
+    keep_days: float | None = DEFAULT_RETENTION["keep_days"],
+    max_jobs: int | None = DEFAULT_RETENTION["max_jobs"],
+    hosts: list[str] | None = None,
+    keep_alive: float = KEEP_ALIVE_S,
 ) -> FastAPI:
     """The app. With ``scene=True`` it includes :mod:`server.scene`'s router and runs its
-    ``scene_lifespan``; with ``scene=False`` nothing of viser is imported."""
+    ``scene_lifespan``; with ``scene=False`` nothing of viser is imported. ``hosts``: the
+    ``Host`` names answered (default :func:`allowed_hosts` of ``host``); ``keep_days`` and
+    ``max_jobs``: the job store's retention (None: keep)."""
     scene_mod = None
     if scene:
         try:
@@ -652,6 +740,7 @@ def create_app(
         jobs = JobManager(store, workers=workers, max_queued=max_queued)
         await jobs.start()
         app.state.jobs = jobs
+        retention = asyncio.create_task(_retain(app), name="prepush-retention")
         if jobs.recovered["interrupted"] or jobs.recovered["requeued"]:
             log.warning(
                 "job store %s: %d interrupted job(s) marked, %d queued job(s) re-queued",
@@ -661,15 +750,21 @@ def create_app(
             )
         try:
             if scene_mod is not None:
-                async with scene_mod.scene_lifespan(app, host=host, scenario=scenario):
+                # Loopback only: browsers reach it through the API's /scene/ relay.
+                async with scene_mod.scene_lifespan(app, host="127.0.0.1", scenario=scenario):
                     yield
             else:
                 yield
         finally:
+            retention.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await retention
+            app.state.streams.close_all()
             await jobs.stop()
             store.close()
 
-    app = FastAPI(
+    # Swagger UI and ReDoc from the fastapi-offline package: /docs works without a network.
+    app = FastAPIOffline(
         title="prepush",
         summary="Stable prehensile pushing: check pushes and plan in-hand regrasps.",
         description=(
@@ -680,7 +775,10 @@ def create_app(
         ),
         version=_version(),
         lifespan=lifespan,
+        # One schema per model: request bodies (added below) and responses share names.
+        separate_input_output_schemas=False,
     )
+    _document_bodies(app)
     app.state.limits = {
         "max_time_limit": float(max_time_limit),
         "max_batch": int(max_batch),
@@ -688,6 +786,8 @@ def create_app(
         "max_queued": int(max_queued),
         "max_mesh": int(max_mesh),
     }
+    app.state.retention = {"keep_days": keep_days, "max_jobs": max_jobs}
+    app.state.streams = EventStreams(keep_alive=keep_alive)
     app.state.db_path = str(db_path)
     app.state.mesh_slots = asyncio.Semaphore(2)
     _install_error_handlers(app)
@@ -696,6 +796,7 @@ def create_app(
         limit=int(max_body),
         path_limits={MESH_ROUTE: int(max_mesh) + MULTIPART_OVERHEAD},
     )
+    app.add_middleware(HostAllowListMiddleware, hosts=hosts or allowed_hosts(host))
     app.include_router(_api_router())
     if scene_mod is not None:
         app.include_router(scene_mod.router)
@@ -710,6 +811,43 @@ def create_app(
             return HTMLResponse(_FALLBACK_INDEX)
 
     return app
+
+
+RETENTION_INTERVAL_S = 60.0
+
+
+async def _retain(app: FastAPI) -> None:
+    """Apply the retention policy now and every minute (in a thread: deleting is I/O)."""
+    settings = app.state.retention
+    while True:
+        try:
+            if settings["keep_days"] is not None or settings["max_jobs"] is not None:
+                n = await asyncio.to_thread(
+                    app.state.jobs.store.purge,
+                    keep_days=settings["keep_days"],
+                    max_jobs=settings["max_jobs"],
+                )
+                if n:
+                    log.info("job store: %d finished job(s) past the retention policy deleted", n)
+            app.state.streams._expire()
+        except Exception:
+            log.exception("retention")
+        await asyncio.sleep(RETENTION_INTERVAL_S)
+
+
+def _document_bodies(app: FastAPI) -> None:
+    """The request bodies that :func:`~server.validation.validated` reads, in the OpenAPI
+    document (FastAPI only knows the models it validates itself)."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = add_body_schemas(
+                build(), [CheckRequest, PlanRequest, BatchRequest]
+            )
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _version() -> str:

@@ -5,7 +5,11 @@ The job store defaults to the user's data directory:
 ``$PREPUSH_DB``; ``--db PATH`` overrides both. Limits come from the environment:
 ``PREPUSH_MAX_TIME_LIMIT`` (s per plan, default 60), ``PREPUSH_MAX_BATCH`` (plans per
 batch, 200), ``PREPUSH_MAX_BODY`` (request bytes, 1 MiB), ``PREPUSH_MAX_QUEUED`` (10000),
-and ``PREPUSH_WORKERS`` (planner processes, default: the usable cores).
+and ``PREPUSH_WORKERS`` (planner processes, default: the usable cores). Retention:
+``PREPUSH_KEEP_DAYS`` (finished jobs older are deleted, default 30; 0 = keep forever) and
+``PREPUSH_MAX_JOBS`` (the oldest finished jobs beyond are deleted, default 100000; 0 = no
+cap). ``PREPUSH_ALLOWED_HOSTS`` (comma-separated) adds ``Host`` names the server answers
+to besides loopback and ``--host``.
 """
 
 from __future__ import annotations
@@ -16,7 +20,14 @@ from pathlib import Path
 
 import uvicorn
 
-from server.app import DEFAULT_LIMITS, SceneUnavailableError, create_app
+from server.app import (
+    DEFAULT_LIMITS,
+    DEFAULT_RETENTION,
+    LOOPBACK_HOSTS,
+    SceneUnavailableError,
+    allowed_hosts,
+    create_app,
+)
 
 GRACEFUL_SHUTDOWN_S = 2
 
@@ -29,7 +40,8 @@ def default_db_path() -> Path:
     return Path(data) / "prepush" / "prepush.db"
 
 
-def _env_number(name: str, default, kind=float):
+def _env_number(name: str, default, kind=float, zero_means=False):
+    """A positive number from the environment; with ``zero_means`` 0 gives None."""
     raw = os.environ.get(name)
     if raw is None or raw == "":
         return default
@@ -37,6 +49,8 @@ def _env_number(name: str, default, kind=float):
         value = kind(raw)
     except ValueError:
         raise SystemExit(f"prepush serve: error: {name}={raw!r} is not a number") from None
+    if zero_means and value == 0:
+        return None
     if value <= 0:
         raise SystemExit(f"prepush serve: error: {name} must be positive")
     return value
@@ -46,10 +60,11 @@ class _Server(uvicorn.Server):
     """uvicorn, printing the bound addresses (API, docs, and the scene when the app runs
     one: ``app.state.scene``) and closing event streams on shutdown."""
 
-    def __init__(self, config: uvicorn.Config, app, db: Path):
+    def __init__(self, config: uvicorn.Config, app, db: Path, hosts: list[str]):
         super().__init__(config)
         self._app = app
         self._db = db
+        self._hosts = hosts
 
     async def startup(self, sockets=None) -> None:
         await super().startup(sockets)
@@ -64,6 +79,22 @@ class _Server(uvicorn.Server):
                 if getattr(self._app.state, "scene", None) is not None:
                     print(f"prepush: scene on http://{shown}:{port}/scene/", flush=True)
         print(f"prepush: job store {self._db}", flush=True)
+        host = self.config.host
+        if host not in LOOPBACK_HOSTS:
+            scene = getattr(self._app.state, "scene", None)
+            names = "any Host header" if "*" in self._hosts else ", ".join(self._hosts)
+            print(
+                f"prepush: warning: listening on {host}; the API has no authentication; "
+                f"answering {names} (PREPUSH_ALLOWED_HOSTS lists the names to answer)"
+                + (
+                    f"; the scene's internal viser server stays on 127.0.0.1:"
+                    f"{scene.viser_port}, reached through /scene/"
+                    if scene is not None
+                    else ""
+                ),
+                file=sys.stderr,
+                flush=True,
+            )
 
     def handle_exit(self, sig, frame) -> None:
         jobs = getattr(self._app.state, "jobs", None)
@@ -78,6 +109,7 @@ def serve(args) -> int:
     host = getattr(args, "host", None) or "127.0.0.1"
     port = int(getattr(args, "port", 8000))
     workers = os.environ.get("PREPUSH_WORKERS")
+    hosts = allowed_hosts(host, os.environ.get("PREPUSH_ALLOWED_HOSTS"))
     try:
         app = create_app(
             db,
@@ -89,15 +121,18 @@ def serve(args) -> int:
             max_batch=_env_number("PREPUSH_MAX_BATCH", DEFAULT_LIMITS["max_batch"], int),
             max_body=_env_number("PREPUSH_MAX_BODY", DEFAULT_LIMITS["max_body"], int),
             max_queued=_env_number("PREPUSH_MAX_QUEUED", DEFAULT_LIMITS["max_queued"], int),
+            keep_days=_env_number(
+                "PREPUSH_KEEP_DAYS", DEFAULT_RETENTION["keep_days"], zero_means=True
+            ),
+            max_jobs=_env_number(
+                "PREPUSH_MAX_JOBS", DEFAULT_RETENTION["max_jobs"], int, zero_means=True
+            ),
+            hosts=hosts,
+            keep_alive=_env_number("PREPUSH_SSE_KEEPALIVE", 15.0),
         )
     except SceneUnavailableError as exc:
         print(f"prepush serve: error: {exc}", file=sys.stderr)
         return 2
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        print(
-            f"prepush: warning: listening on {host}; the API has no authentication",
-            file=sys.stderr,
-        )
     config = uvicorn.Config(
         app,
         host=host,
@@ -106,6 +141,6 @@ def serve(args) -> int:
         log_level=os.environ.get("PREPUSH_LOG_LEVEL", "info"),
         access_log=os.environ.get("PREPUSH_ACCESS_LOG", "1") != "0",
     )
-    server = _Server(config, app, db)
+    server = _Server(config, app, db, hosts)
     server.run()
     return 0 if server.started else 1

@@ -7,6 +7,7 @@ add overrides (goal, friction, grip force, seed, budget) on top of it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -50,7 +51,9 @@ HARD_MAX_BATCH = 10_000
 def _known_builtin(name: str) -> str:
     names = builtin_names()
     if name not in names:
-        raise ValueError(f"no built-in scenario named {name!r} (built-ins: {', '.join(names)})")
+        raise ValueError(
+            f"no built-in scenario named {name[:64]!r} (built-ins: {', '.join(names)})"
+        )
     return name
 
 
@@ -350,9 +353,13 @@ class BatchRequest(Overrides):
         assert self.grid is not None
         return self.grid.size()
 
+    def common_changes(self) -> dict[str, Any]:
+        """The overrides given at the top level (for every item)."""
+        return Overrides.model_validate({k: getattr(self, k) for k in OVERRIDE_FIELDS}).changes()
+
     def item_changes(self) -> list[dict[str, Any]]:
         """Per item, the overrides (common ones first, the item's on top)."""
-        common = Overrides.model_validate({k: getattr(self, k) for k in OVERRIDE_FIELDS}).changes()
+        common = self.common_changes()
         if self.items is not None:
             specific = [o.changes() for o in self.items]
         elif self.goals is not None:
@@ -407,7 +414,12 @@ class Health(BaseModel):
     queued: int
     running: int
     db: str
+    db_bytes: int = Field(description="Size of the job store on disk (file and WAL), bytes.")
     limits: dict[str, float | int]
+    retention: dict[str, float | int | None] = Field(
+        description="keep_days (finished jobs older are deleted) and max_jobs (the oldest "
+        "finished ones beyond are deleted); null: kept."
+    )
 
 
 # ----------------------------------------------------------------------------- resolving
@@ -453,7 +465,7 @@ def resolve_scenario(value: str | ScenarioSpec, field: str = "scenario") -> Scen
     names = builtin_names()
     if value not in names:
         raise InputError(
-            [(field, f"no built-in scenario named {value!r} (built-ins: {', '.join(names)})")]
+            [(field, f"no built-in scenario named {value[:64]!r} (built-ins: {', '.join(names)})")]
         )
     try:
         return builtin_scenario(value)
@@ -487,16 +499,9 @@ def _override_field(path: str, reason: str, changes: dict[str, Any]) -> str | No
     return None
 
 
-def apply_overrides(
-    scenario: Scenario,
-    changes: dict[str, Any],
-    *,
-    max_time_limit: float | None = None,
-    prefix: str = "",
-) -> Scenario:
-    """The scenario with :class:`Overrides` fields applied (validated again), and the time
-    budget checked against the server's maximum. Errors name the override's field."""
-    changes = {k: v for k, v in changes.items() if v is not None}
+def override_changes(scenario: Scenario, changes: dict[str, Any], prefix: str = "") -> dict:
+    """The scenario document changes (for :meth:`Scenario.with_changes`) that the
+    :class:`Overrides` fields ``changes`` make."""
     unknown = sorted(set(changes) - set(OVERRIDE_FIELDS))
     if unknown:
         raise InputError([(f"{prefix}{k}", "not an override this server knows") for k in unknown])
@@ -524,6 +529,31 @@ def apply_overrides(
     }
     if planner:
         top["planner"] = planner
+    return top
+
+
+def apply_overrides(
+    scenario: Scenario,
+    changes: dict[str, Any],
+    *,
+    max_time_limit: float | None = None,
+    prefix: str = "",
+) -> Scenario:
+    """The scenario with :class:`Overrides` fields applied (validated again), and the time
+    budget checked against the server's maximum. Errors name the override's field."""
+    return overridden(scenario, changes, max_time_limit=max_time_limit, prefix=prefix)[0]
+
+
+def overridden(
+    scenario: Scenario,
+    changes: dict[str, Any],
+    *,
+    max_time_limit: float | None = None,
+    prefix: str = "",
+) -> tuple[Scenario, dict[str, Any]]:
+    """:func:`apply_overrides`, and the document changes it made."""
+    changes = {k: v for k, v in changes.items() if v is not None}
+    top = override_changes(scenario, changes, prefix)
     if top:
         try:
             scenario = scenario.with_changes(**top)
@@ -550,7 +580,37 @@ def apply_overrides(
                 )
             ]
         )
-    return scenario
+    return scenario, top
+
+
+def prepare_rows(
+    scenario: Scenario,
+    items: list[dict[str, Any]],
+    *,
+    max_time_limit: float | None = None,
+    field_prefix: Callable[[int], str] | None = None,
+    check: Callable[[Scenario, str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Rows to queue, one per item of overrides: each validated (``check(scenario,
+    prefix)`` may refuse more), stored as the shared base document and the item's changes
+    (the job store keeps the base once: a batch does not store its scenario per item)."""
+    base = scenario.spec.model_dump_json()
+    rows = []
+    for i, changes in enumerate(items):
+        prefix = field_prefix(i) if field_prefix else ""
+        sc, top = overridden(scenario, changes, max_time_limit=max_time_limit, prefix=prefix)
+        if check is not None:
+            check(sc, prefix)
+        rows.append(
+            {
+                "scenario_name": sc.name,
+                "base": base,
+                "changes": top,
+                "overrides": changes,
+                "time_limit": float(sc.spec.planner.time_limit),
+            }
+        )
+    return rows
 
 
 __all__ = [
@@ -564,5 +624,6 @@ __all__ = [
     "Job",
     "PlanRequest",
     "apply_overrides",
+    "prepare_rows",
     "resolve_scenario",
 ]

@@ -26,7 +26,6 @@ import secrets
 import signal
 import threading
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -64,6 +63,14 @@ def finite(x: Any) -> float | None:
         return None
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def job_error_message(exc: BaseException) -> str:
+    """What a failed job's ``error`` tells its user: the exception's message, never a
+    traceback (file paths of the server; the log has it)."""
+    text = str(exc).strip() or "no message"
+    text = text if len(text) <= 1000 else text[:1000] + "…"
+    return f"the planner failed: {type(exc).__name__}: {text}"
 
 
 # ============================================================================ worker side
@@ -122,8 +129,9 @@ class _JobRun:
                 scenario, on_progress=self.on_progress, should_stop=self.should_stop
             )
             return ("done", self.job_id, plan.model_dump_json(), self.cancelled)
-        except Exception:
-            return ("failed", self.job_id, traceback.format_exc(limit=8))
+        except Exception as exc:
+            log.error("plan job %s failed", self.job_id, exc_info=True)  # the server's log
+            return ("failed", self.job_id, job_error_message(exc))
 
     def should_stop(self) -> bool:
         now = time.monotonic()

@@ -116,7 +116,7 @@ def test_bad_check_inputs_name_the_field(api):
     r = api.post("/api/check", json={**ok, "colour": "red"})
     assert r.status_code == 422 and "colour" in fields(r)
     r = post_raw(api, "/api/check", "{not json")
-    assert r.status_code == 422 and "JSON" in fields(r)["body"]
+    assert r.status_code == 400 and "JSON" in fields(r)["body"]
     r = api.post("/api/check", json=[1, 2, 3])
     assert r.status_code == 422
 

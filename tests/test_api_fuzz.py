@@ -1,6 +1,16 @@
 """Schemathesis fuzzes every operation of the OpenAPI document against a real server on
-loopback: no 5xx, and every response matches the documented status codes, content types
-and schemas. Bounded: a fixed number of examples per operation, derandomized."""
+loopback with all its checks: no 5xx, every response matches the documented status codes,
+content types, headers and schemas, schema-invalid data is refused, and so on. Bounded: a
+fixed number of examples per operation, derandomized.
+
+Left out, on purpose (see INTENDED):
+- ``positive_data_acceptance``: the schema cannot say everything the mechanics require
+  (a pusher must lie on the profile, the fingers on the object at the start and goal, a
+  scenario name must be a built-in), so schema-valid bodies are refused with a 422 that
+  names the field; that is the API's job.
+- ``ignored_auth``, ``object_level_authorization``: the API has no authentication (it
+  binds loopback; the --host warning says so).
+"""
 
 from __future__ import annotations
 
@@ -9,20 +19,11 @@ import pytest
 import schemathesis
 from conftest import LOOPBACK, serve_process
 from hypothesis import HealthCheck, Phase, given, settings
-from schemathesis.checks import not_a_server_error
-from schemathesis.specs.openapi.checks import (
-    content_type_conformance,
-    response_schema_conformance,
-    status_code_conformance,
-)
+from schemathesis.checks import CHECKS as REGISTRY
 
 MAX_EXAMPLES = 25
-CHECKS = [
-    not_a_server_error,
-    status_code_conformance,
-    content_type_conformance,
-    response_schema_conformance,
-]
+INTENDED = {"positive_data_acceptance", "ignored_auth", "object_level_authorization"}
+CHECKS = [c for c in REGISTRY.get_all() if c.__name__ not in INTENDED]
 
 
 @pytest.fixture(scope="module")

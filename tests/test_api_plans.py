@@ -102,10 +102,10 @@ def test_cancel_running_and_queued(api):
         assert job["plan"]["reason"] == "cancelled"
     watcher.join(30)
     assert seen and seen[-1][0] == "done" and seen[-1][1]["status"] == "cancelled"
-    # Cancelling a finished job is refused, and says why.
+    # A DELETE of a finished job deletes it, plan and all.
     r = api.delete(f"/api/plans/{a}")
-    assert r.status_code == 409
-    assert "already finished" in r.json()["detail"][0]["reason"]
+    assert r.status_code == 204
+    assert api.get(f"/api/plans/{a}").status_code == 404
 
 
 def test_batch_grid(api):
