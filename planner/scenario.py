@@ -388,17 +388,19 @@ class Scenario:
         """A new validated scenario with top-level fields replaced (nested dicts merge);
         raises :class:`ScenarioError` naming the fields the changes broke."""
         data = self.spec.model_dump(mode="json")
-        _merge(data, changes)
+        merge_changes(data, changes)
         return parse_scenario(data, source=f"{self.name!r} with changes")
 
     def to_json(self) -> str:
         return self.spec.model_dump_json(indent=2)
 
 
-def _merge(base: dict, changes: dict) -> None:
+def merge_changes(base: dict, changes: dict) -> None:
+    """Apply ``changes`` to the document ``base`` in place: nested dicts merge, anything
+    else replaces."""
     for key, value in changes.items():
         if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
+            merge_changes(base[key], value)
         else:
             base[key] = value
 

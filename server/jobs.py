@@ -30,6 +30,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from planner.scenario import merge_changes
+
 SCHEMA_VERSION = 2
 
 _SCHEMA = """
@@ -313,7 +315,7 @@ class JobStore:
         if not changes:
             return row[0]
         doc = json.loads(row[0])
-        _merge(doc, changes)
+        merge_changes(doc, changes)
         return json.dumps(doc, separators=(",", ":"))
 
     def plan_json(self, job_id: str) -> str | None:
@@ -450,15 +452,6 @@ class JobStore:
             except OSError:
                 pass
         return total
-
-
-def _merge(base: dict, changes: dict) -> None:
-    """Nested dicts merge; anything else replaces (as :meth:`Scenario.with_changes`)."""
-    for key, value in changes.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
-        else:
-            base[key] = value
 
 
 def _without_scenario(plan_json: str | None) -> str | None:

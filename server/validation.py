@@ -28,7 +28,7 @@ T = TypeVar("T")
 
 VALIDATION_TIMEOUT = 10.0
 """s: the longest a request's validation may take before it is refused (with the caps of
-DESIGN.md §5 a full-size batch takes well under a second)."""
+DESIGN.md §6 a full-size batch takes well under a second)."""
 VALIDATION_SLOTS = 4
 """Validations running at once; more wait their turn (on the loop, without blocking it)."""
 
