@@ -56,7 +56,7 @@ def bounded(
     kind: type = float,
 ) -> object:
     """A number type with physical bounds [lo, hi] (``open_lo``/``open_hi``: excluded) and
-    the reason for them, stated in the JSON schema and in the error (DESIGN.md §5)."""
+    the reason for them, stated in the JSON schema and in the error (DESIGN.md §6)."""
     u = f" {unit}" if unit else ""
     text = f"must be {'>' if open_lo else '>='} {lo:g}{u} and {'<' if open_hi else '<='} {hi:g}{u}"
 
@@ -75,7 +75,7 @@ def bounded(
     return Annotated[base, AfterValidator(check), Field(json_schema_extra=limits)]
 
 
-# Physical bounds (DESIGN.md §5). Everything is SI; the reason goes into the error.
+# Physical bounds (DESIGN.md §6). Everything is SI; the reason goes into the error.
 MAX_EXTENT = 1.0
 """m: coordinates in the object and gripper frames (a hand-held part fits in 1 m)."""
 MAX_PROFILE_VERTICES = 1000
@@ -455,17 +455,19 @@ class Scenario:
         """A new validated scenario with top-level fields replaced (nested dicts merge);
         raises :class:`ScenarioError` naming the fields the changes broke."""
         data = self.spec.model_dump(mode="json")
-        _merge(data, changes)
+        merge_changes(data, changes)
         return parse_scenario(data, source=f"{self.name!r} with changes")
 
     def to_json(self) -> str:
         return self.spec.model_dump_json(indent=2)
 
 
-def _merge(base: dict, changes: dict) -> None:
+def merge_changes(base: dict, changes: dict) -> None:
+    """Apply ``changes`` to the document ``base`` in place: nested dicts merge, anything
+    else replaces."""
     for key, value in changes.items():
         if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
+            merge_changes(base[key], value)
         else:
             base[key] = value
 

@@ -1,5 +1,5 @@
 """Hostile numbers and sizes in a scenario: refused with the field and a physical reason
-(DESIGN.md §5), and never a crash of the mechanics (cdd) or a stall of validation."""
+(DESIGN.md §6), and never a crash of the mechanics (cdd) or a stall of validation."""
 
 from __future__ import annotations
 
