@@ -126,6 +126,10 @@ def _progress(done: int, total: int, label: str) -> None:
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    if getattr(args, "random", None) is not None:
+        from planner.bench_random import run_random_bench
+
+        return run_random_bench(args)
     names = args.only or [name for name, _ in TABLE_II]
     paper = dict(TABLE_II)
     if args.trials < 1:

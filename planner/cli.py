@@ -268,6 +268,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE")
     p.add_argument("--verify", action="store_true", help="replay every plan in MuJoCo")
     p.add_argument("--only", nargs="*", help="built-in scenario names to run")
+    p.add_argument(
+        "--random",
+        type=int,
+        metavar="N",
+        help="instead of Table II: N random in-grasp goals per built-in (time to first plan)",
+    )
+    p.add_argument("--budget", type=float, default=5.0, metavar="S", help="--random: s per goal")
+    p.add_argument("--goal-seed", type=int, default=0, help="--random: seed of the goals")
+    p.add_argument(
+        "--steer",
+        nargs="+",
+        choices=["none"],
+        help="planner steering to run, each in turn on every goal (side by side)",
+    )
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("verify", help="replay a plan in MuJoCo and compare")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -48,6 +49,24 @@ class HistoryPoint(BaseModel):
     nodes: int
 
 
+class Blocked(BaseModel):
+    """What kept the search from the goal when the budget ended without a plan."""
+
+    model_config = ConfigDict(frozen=True)
+
+    kind: Literal["no stable push", "grasp lost", "stalled"] = Field(
+        description="no stable push from the start for any pusher; every stable push from "
+        "the start loses the grasp; or the tree stalled short of the goal"
+    )
+    message: str
+    nearest_pose: Pose = Field(description="The tree's pose nearest the goal.")
+    position_m: float = Field(description="Its position error to the goal, m.")
+    angle_rad: float = Field(description="Its angle error to the goal, rad.")
+    pushers_moving: list[str] = Field(
+        description="Pushers with a stable, grasp-keeping step from the start."
+    )
+
+
 class Plan(BaseModel):
     """A pushing strategy for a scenario, or the record that none was found."""
 
@@ -70,6 +89,7 @@ class Plan(BaseModel):
     final_pose: Pose | None = None
     final_error: dict[str, float] | None = None
     history: list[HistoryPoint] = []
+    blocked: Blocked | None = None
 
     def poses(self) -> np.ndarray:
         """(N, 3) all object poses of the plan in order, without repeats at switch-overs."""

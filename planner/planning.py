@@ -13,8 +13,9 @@ import numpy as np
 from planner.mechanics import geometry
 from planner.mechanics.geometry import Array
 from planner.mechanics.stable_push import StablePushModel
-from planner.plan import HistoryPoint, Plan, Push, pose_error
+from planner.plan import Blocked, HistoryPoint, Plan, Push, pose_error
 from planner.scenario import Scenario, patch_on_profile
+from planner.search import trrt
 from planner.search.trrt import Progress, TRRTResult, TRRTSettings, TRRTStar
 
 
@@ -94,6 +95,40 @@ def plan_regrasp(
 
 # The planner core's reasons, in the words of this problem.
 _REASONS = {"invalid goal": "goal pose does not keep the grasp (finger patch off the object)"}
+_BLOCKED = {"no motion": "no stable push", "no valid motion": "grasp lost", "stalled": "stalled"}
+
+
+def blocked(model: StablePushModel, result: TRRTResult, goal: Array) -> Blocked | None:
+    """The planner core's :class:`trrt.Blocked` in the words of this problem."""
+    b: trrt.Blocked | None = result.blocked
+    if b is None:
+        return None
+    err = pose_error(b.nearest, goal)
+    kind = _BLOCKED[b.kind]
+    if kind == "no stable push":
+        message = "no stable push from the start for any pusher"
+    elif kind == "grasp lost":
+        message = "every stable push from the start loses the grasp"
+    elif result.tree.size == 1:
+        message = (
+            "the tree never left the start ("
+            + ", ".join(n for n, m in zip(model.names, b.moving, strict=True) if m)
+            + " can push from there)"
+        )
+    else:
+        message = (
+            f"tree stalled {err['position_m'] * 1e3:.1f} mm and "
+            f"{math.degrees(err['angle_rad']):.1f} deg from the goal "
+            f"(nearest of {result.tree.size} nodes)"
+        )
+    return Blocked(
+        kind=kind,
+        message=message,
+        nearest_pose=tuple(float(v) for v in b.nearest),
+        position_m=err["position_m"],
+        angle_rad=err["angle_rad"],
+        pushers_moving=[n for n, m in zip(model.names, b.moving, strict=True) if m],
+    )
 
 
 def to_plan(
@@ -107,11 +142,14 @@ def to_plan(
         HistoryPoint(time_s=t, iteration=i, cost=c, switch_overs=sw, nodes=n)
         for t, i, c, sw, n in result.history
     ]
+    why = blocked(model, result, scenario.goal)
+    reason = _REASONS.get(result.reason, result.reason)
     common = dict(
         scenario=scenario.spec,
         start=tuple(scenario.start),
         goal=tuple(scenario.goal),
-        reason=_REASONS.get(result.reason, result.reason),
+        reason=reason if why is None else f"{reason}: {why.message}",
+        blocked=why,
         planning_time_s=elapsed,
         iterations=result.iterations,
         tree_size=result.tree.size,

@@ -13,7 +13,7 @@ import os
 import re
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import (
@@ -228,6 +228,11 @@ class PlannerSettings(_Model):
     )
     workspace: tuple[Point2, Point2] | None = Field(
         None, description="((xmin, zmin), (xmax, zmax)) bounds of the object origin, m."
+    )
+    steer: Literal["none"] = Field(
+        "none",
+        description="How an extension picks its direction: 'none' steps straight at the "
+        "sample and stops at the first step no pusher can make stably.",
     )
 
     @field_validator("workspace")

@@ -183,8 +183,33 @@ def test_unreachable_goal_ends_at_the_budget_with_no_plan():
     spec["pushers"] = [p for p in spec["pushers"] if p["name"] == "bottom"]
     s = s.with_changes(pushers=spec["pushers"])
     plan = plan_regrasp(s, max_iterations=300)
-    assert not plan.found and plan.reason == "iteration limit"
+    assert not plan.found and plan.reason.startswith("iteration limit: tree stalled")
     assert plan.pushes == []
+    # The bottom pusher (friction 0.6 * 0.85) can carry the object sideways only by
+    # |fx| <= 0.51 fz while lifting it, and the patch (radius 6 mm) leaves the 25 mm face
+    # after 6.5 mm of lift: a few mm sideways at most, so the tree stalls far from 20 mm.
+    assert plan.blocked is not None and plan.blocked.kind == "stalled"
+    assert plan.blocked.position_m > 0.01 and plan.blocked.pushers_moving == ["bottom"]
+    assert f"{plan.blocked.position_m * 1e3:.1f} mm" in plan.reason
+
+
+def test_no_stable_push_from_the_start_is_named(tmp_path):
+    # A frictionless side pusher cannot carry any of the weight (1.98 N): the sliding
+    # patch would have to carry exactly all of it, 9 N * u_z = -1.98 N, a set of motions
+    # of measure zero that neither the search nor the probes can hit.
+    s = load_scenario("square-prism-offset-low-friction")
+    spec = s.spec.model_dump(mode="json")
+    s = s.with_changes(
+        pushers=[dict(p, friction=0.0) for p in spec["pushers"] if p["name"] == "left"]
+    )
+    plan = plan_regrasp(s, max_iterations=50)
+    assert not plan.found and plan.tree_size == 1
+    assert plan.blocked.kind == "no stable push" and plan.blocked.pushers_moving == []
+    assert "no stable push from the start for any pusher" in plan.summary()
+    path = tmp_path / "frictionless.json"
+    path.write_text(s.with_changes(planner={"max_iterations": 50}).to_json())
+    run = run_prepush("plan", str(path), "--quiet")
+    assert run.returncode == 1 and "no stable push from the start" in run.stdout
 
 
 def test_plan_file_round_trip_and_recheck(tmp_path, first_plans):
@@ -207,6 +232,19 @@ def test_margin_setting_is_stricter():
     loose = StablePushModel(s, margin=0.0).feasible_pushers(q, dq)[0]
     strict = StablePushModel(s, margin=0.15).feasible_pushers(q, dq)[0]
     assert loose.any() and not strict.any()
+
+
+def test_core_names_a_start_where_every_feasible_step_is_invalid():
+    """Any step is feasible for label 0, but only the start itself is a valid state."""
+    settings = TRRTSettings(max_iterations=50, bounds_low=(-0.01,) * 3, bounds_high=(0.01,) * 3)
+    far = TRRTStar(
+        lambda q, dq: np.ones((len(np.atleast_2d(q)), 1), dtype=bool),
+        lambda q: np.all(np.abs(q - [0, 0, 0]) < 1e-9, axis=1) | (np.abs(q[:, 0] - 0.01) < 1e-9),
+        1,
+        settings,
+    ).plan(np.zeros(3), np.array([0.01, 0.0, 0.0]))
+    assert not far.found and far.blocked.kind == "no valid motion"
+    assert far.blocked.moving.tolist() == [False] and far.blocked.distance == pytest.approx(0.01)
 
 
 def test_generic_core_with_a_test_double():

@@ -219,6 +219,22 @@ class NearestNeighbors:
         return idx[np.argsort(dist, kind="stable")[:count]]
 
 
+@dataclass(frozen=True)
+class Blocked:
+    """What kept the search from the goal, when the budget ended without a plan."""
+
+    kind: str
+    """"no motion": no label can make any unit step from the start; "no valid motion":
+    the steps some label can make from the start all leave the valid states; "stalled":
+    the tree grew but got no nearer to the goal than ``nearest``."""
+    nearest: Array
+    """(3,) the node nearest the goal (metric)."""
+    distance: float
+    """Its metric distance to the goal."""
+    moving: Array
+    """(P,) bool: labels with some feasible, valid unit step from the start (probed)."""
+
+
 @dataclass
 class TRRTResult:
     found: bool
@@ -234,6 +250,17 @@ class TRRTResult:
     history: list[tuple[float, int, float, int, int]]
     """(time, iteration, cost, switch-overs, nodes) each time the best plan improved."""
     stats: dict[str, int]
+    blocked: Blocked | None = None
+    """Set when no plan was found and the search ran (not for an invalid goal)."""
+
+
+def sphere_directions(n: int) -> Array:
+    """(n, 3) unit vectors spread evenly over the sphere (Fibonacci lattice)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(1.0 - z * z)
+    phi = math.pi * (3.0 - math.sqrt(5.0)) * k
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
 class TRRTStar:
@@ -423,9 +450,32 @@ class TRRTStar:
         elapsed = time.perf_counter() - t0
         stats = dict(self.stats)
         if best is None:
-            return TRRTResult(False, reason, [], [], tree, it, elapsed, history, stats)
+            blocked = None if reason == "invalid goal" else self._blocked(tree, goal)
+            return TRRTResult(False, reason, [], [], tree, it, elapsed, history, stats, blocked)
         nodes, labels = tree.path(*best)
         return TRRTResult(True, reason, nodes, labels, tree, it, elapsed, history, stats)
+
+    def _blocked(self, tree: Tree, goal: Array) -> Blocked:
+        """Why no plan: probe unit steps from the root in directions all over the sphere
+        (and straight at the goal), and find the node nearest the goal."""
+        root = tree.q[0]
+        axes = np.concatenate([np.eye(3), -np.eye(3)])
+        dirs = np.concatenate([sphere_directions(256), axes, [(goal - root) * self.scale]])
+        dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-300)
+        dq = self.s.step * dirs / self.scale
+        feasible = self.motion_valid(np.repeat(root[None], len(dq), axis=0), dq)
+        valid = self.state_valid(root + dq)
+        moving = (feasible & valid[:, None]).any(axis=0)
+        d = self.distance(tree.q[: tree.size], goal)
+        i = int(np.argmin(d))
+        # A tree that grew had some step from the root, whatever the probes found.
+        if tree.size == 1 and not feasible.any():
+            kind = "no motion"
+        elif tree.size == 1 and not moving.any():
+            kind = "no valid motion"
+        else:
+            kind = "stalled"
+        return Blocked(kind, tree.q[i].copy(), float(d[i]), moving)
 
     def _extend(
         self,
