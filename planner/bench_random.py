@@ -140,6 +140,11 @@ def format_random_table(rows: dict[tuple[str, str], list[RandomTrial]], verify: 
 
 
 def run_random_bench(args: argparse.Namespace) -> int:
+    if args.random < 1 or not args.budget > 0:
+        print(
+            "prepush bench: error: --random must be at least 1, --budget positive", file=sys.stderr
+        )
+        return 2
     names = args.only or builtin_names()
     steers = args.steer or ["none"]
     replay_summary = None
