@@ -97,7 +97,11 @@ def replay_counts(replays: list[dict | None], key: str) -> dict:
 VERDICTS = ("passed", "marginal", "failed")
 
 
-def run_trial(scenario: Scenario, model: StablePushModel, seed: int) -> tuple[Trial, Plan]:
+def run_trial(
+    scenario: Scenario, model: StablePushModel, seed: int, steer: str | None = None
+) -> tuple[Trial, Plan]:
+    if steer is not None:
+        scenario = scenario.with_changes(planner={"steer": steer})
     plan = plan_regrasp(scenario, model=model, seed=seed)
     steps = recheck(plan) if plan.found else []
     ok = plan.found and all(s.stable and s.grasp_kept for s in steps)
@@ -139,7 +143,7 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.verify:
         verify = verify_trial
     rows: list[Row] = []
-    total = len(names) * args.trials
+    total = len(names) * args.trials * len(getattr(args, "steer", None) or [None])
     done = 0
     started = time.perf_counter()
     for name in names:
@@ -149,15 +153,19 @@ def run_bench(args: argparse.Namespace) -> int:
             print(f"prepush bench: error: {exc}", file=sys.stderr)
             return 2
         model = StablePushModel(scenario, margin=scenario.spec.planner.margin)
-        row = Row(name, tuple(scenario.spec.goal), paper.get(name))
+        # Several --steer values: each seed with each in turn (side by side), a row each.
+        steers = getattr(args, "steer", None) or [None]
+        label = {st: name if st is None else f"{name} [{st}]" for st in steers}
+        by_steer = {st: Row(label[st], tuple(scenario.spec.goal), paper.get(name)) for st in steers}
         for seed in range(args.trials):
-            _progress(done, total, f"{name} seed {seed}")
-            trial, plan = run_trial(scenario, model, seed)
-            if verify is not None:
-                trial.replay, trial.replay_gap = verify(plan)
-            row.trials.append(trial)
-            done += 1
-        rows.append(row)
+            for steer, row in by_steer.items():
+                _progress(done, total, f"{row.name} seed {seed}")
+                trial, plan = run_trial(scenario, model, seed, steer)
+                if verify is not None:
+                    trial.replay, trial.replay_gap = verify(plan)
+                row.trials.append(trial)
+                done += 1
+        rows.extend(by_steer.values())
     _progress(total, total, "done")
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(format_table(rows, verify=args.verify))
@@ -190,7 +198,7 @@ def verify_trial(plan: Plan) -> tuple[dict, dict]:
 
 def format_table(rows: list[Row], verify: bool = False) -> str:
     head = (
-        f"{'regrasp':34s} {'goal [mm, mm, deg]':>20s} {'success':>8s} {'median':>9s} "
+        f"{'regrasp':42s} {'goal [mm, mm, deg]':>20s} {'success':>8s} {'median':>9s} "
         f"{'max':>9s} {'paper':>7s} {'speed-up':>8s} {'switch':>6s} {'nodes':>6s}"
     )
     if verify:
@@ -206,7 +214,7 @@ def format_table(rows: list[Row], verify: bool = False) -> str:
         ratio = f"{row.paper_time_s / s['median_time_s']:.0f}x" if row.paper_time_s else "-"
         sw = "-" if s["median_switch_overs"] is None else f"{s['median_switch_overs']:g}"
         line = (
-            f"{row.name:34s} {goal:>20s} {s['success_rate'] * 100:7.0f}% "
+            f"{row.name:42s} {goal:>20s} {s['success_rate'] * 100:7.0f}% "
             f"{s['median_time_s'] * 1e3:7.1f}ms {s['max_time_s'] * 1e3:7.0f}ms {paper:>7s} "
             f"{ratio:>8s} {sw:>6s} {s['median_tree_size']:6.0f}"
         )

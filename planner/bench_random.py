@@ -67,19 +67,31 @@ class RandomTrial:
     switch_overs: int | None
     tree_size: int
     reason: str
+    cpu_s: float
+    """Processor time of the planning (it stops at the first plan): on a shared machine
+    the wall-clock times include waiting for a core, this does not."""
     replay: str | None = None
 
 
 def run_random_trial(
-    scenario: Scenario, model: StablePushModel, index: int, goal: np.ndarray, steer: str, budget
+    scenario: Scenario,
+    model: StablePushModel,
+    index: int,
+    goal: np.ndarray,
+    steer: str | None,
+    budget: float,
 ) -> tuple[RandomTrial, object]:
-    s = scenario.with_changes(goal=[float(v) for v in goal], planner={"steer": steer})
+    s = scenario.with_changes(goal=[float(v) for v in goal])
+    if steer is not None:
+        s = s.with_changes(planner={"steer": steer})
+    cpu = time.process_time()
     plan = plan_regrasp(s, model=model, seed=index, time_limit=budget, max_switch_overs=10**6)
+    cpu = time.process_time() - cpu
     ok = plan.found and all(st.stable and st.grasp_kept for st in recheck(plan))
     first = plan.history[0].time_s if plan.found and plan.history else plan.planning_time_s
     trial = RandomTrial(
         scenario=scenario.name,
-        steer=steer,
+        steer=s.spec.planner.steer,
         index=index,
         goal=tuple(float(v) for v in goal),
         planned=ok and first <= budget,
@@ -87,6 +99,7 @@ def run_random_trial(
         switch_overs=plan.switch_overs if plan.found else None,
         tree_size=plan.tree_size,
         reason=plan.reason,
+        cpu_s=cpu,
     )
     return trial, plan
 
@@ -100,6 +113,8 @@ def summarise(trials: list[RandomTrial]) -> dict:
         "median_s": statistics.median(times),
         "p95_s": float(np.percentile(times, 95)),
         "max_s": times[-1],
+        "median_cpu_s": statistics.median(t.cpu_s for t in trials),
+        "p95_cpu_s": float(np.percentile([t.cpu_s for t in trials], 95)),
         "median_switch_overs": (
             statistics.median(t.switch_overs for t in planned) if planned else None
         ),
@@ -116,7 +131,7 @@ def summarise(trials: list[RandomTrial]) -> dict:
 def format_random_table(rows: dict[tuple[str, str], list[RandomTrial]], verify: bool) -> str:
     head = (
         f"{'scenario':34s} {'steer':>6s} {'planned':>9s} {'median':>9s} {'p95':>9s} "
-        f"{'max':>9s} {'switch med/max':>15s}"
+        f"{'max':>9s} {'cpu med':>9s} {'cpu p95':>9s} {'switch med/max':>15s}"
     )
     if verify:
         head += f"  {'replay passed':>13s}"
@@ -131,7 +146,7 @@ def format_random_table(rows: dict[tuple[str, str], list[RandomTrial]], verify: 
         line = (
             f"{name:34s} {steer:>6s} {s['planned']:>4d}/{s['goals']:<4d} "
             f"{s['median_s'] * 1e3:7.1f}ms {s['p95_s'] * 1e3:7.0f}ms {s['max_s'] * 1e3:7.0f}ms "
-            f"{sw:>15s}"
+            f"{s['median_cpu_s'] * 1e3:7.1f}ms {s['p95_cpu_s'] * 1e3:7.0f}ms {sw:>15s}"
         )
         if verify:
             line += f"  {s.get('replay_passed', 0):>7d}/{s['planned']}"
@@ -146,7 +161,7 @@ def run_random_bench(args: argparse.Namespace) -> int:
         )
         return 2
     names = args.only or builtin_names()
-    steers = args.steer or ["none"]
+    steers = args.steer or [None]
     replay_summary = None
     if args.verify:
         from planner.replay import replay_summary
@@ -168,7 +183,7 @@ def run_random_bench(args: argparse.Namespace) -> int:
                 trial, plan = run_random_trial(scenario, model, k, goal, steer, args.budget)
                 if replay_summary is not None and trial.planned:
                     trial.replay = replay_summary(plan)["verdict"]
-                rows.setdefault((name, steer), []).append(trial)
+                rows.setdefault((name, trial.steer), []).append(trial)
                 done += 1
     if sys.stderr.isatty():
         sys.stderr.write("\n")

@@ -279,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--steer",
         nargs="+",
-        choices=["none"],
+        choices=["none", "cones"],
         help="planner steering to run, each in turn on every goal (side by side)",
     )
     p.set_defaults(func=cmd_bench)

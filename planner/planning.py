@@ -12,6 +12,7 @@ import numpy as np
 
 from planner.mechanics import geometry
 from planner.mechanics.geometry import Array
+from planner.mechanics.motion_cone import MotionCones
 from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Blocked, HistoryPoint, Plan, Push, pose_error
 from planner.scenario import Scenario, patch_on_profile
@@ -83,11 +84,15 @@ def plan_regrasp(
         model = StablePushModel(scenario, margin=margin)
     settings = trrt_settings(scenario, **overrides)
     low, high = np.asarray(settings.bounds_low), np.asarray(settings.bounds_high)
+    steer = None
+    if scenario.spec.planner.steer == "cones":
+        steer = MotionCones(model, settings.step).steer
     planner = TRRTStar(
         motion_valid=model.feasible_pushers,
         state_valid=grasp_validator(scenario, low, high),
         labels=len(model.pushers),
         settings=settings,
+        steer=steer,
     )
     result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
     return to_plan(scenario, model, result, settings, time.perf_counter() - t0)

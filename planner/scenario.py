@@ -229,10 +229,12 @@ class PlannerSettings(_Model):
     workspace: tuple[Point2, Point2] | None = Field(
         None, description="((xmin, zmin), (xmax, zmax)) bounds of the object origin, m."
     )
-    steer: Literal["none"] = Field(
-        "none",
+    steer: Literal["none", "cones"] = Field(
+        "cones",
         description="How an extension picks its direction: 'none' steps straight at the "
-        "sample and stops at the first step no pusher can make stably.",
+        "sample and stops at the first step no pusher can make stably; 'cones' takes the "
+        "closest stable step in the pushers' motion cones and stops only where no pusher "
+        "can move towards the sample.",
     )
 
     @field_validator("workspace")

@@ -137,16 +137,17 @@ def test_same_seed_same_plan_and_other_seed_other_tree():
 def test_iteration_and_node_budgets_are_respected():
     s = load_scenario("t-shape")
     plan = plan_regrasp(s, seed=1, max_switch_overs=0, max_iterations=25)
-    assert plan.iterations <= 25 and plan.reason in {"iteration limit", "goal reached"}
+    assert plan.iterations <= 25
+    assert plan.reason == "goal reached" or plan.reason.startswith("iteration limit")
     plan = plan_regrasp(s, seed=1, max_switch_overs=0, max_nodes=40)
     # An extension in progress may finish its current step: at most one node over.
-    assert plan.tree_size <= 41 and plan.reason == "node limit"
+    assert plan.tree_size <= 41 and plan.reason.split(":")[0] == "node limit"
 
 
 def test_time_budget_ends_the_search():
     s = load_scenario("t-shape")
     plan = plan_regrasp(s, seed=2, max_switch_overs=0, time_limit=0.2)
-    assert plan.reason == "time limit"
+    assert plan.reason.split(":")[0] == "time limit"
     assert plan.planning_time_s >= 0.2
 
 
@@ -279,6 +280,55 @@ def test_generic_core_with_a_test_double():
     labels = result.labels[1:]
     switches = sum(a != b for a, b in itertools.pairwise(labels))
     assert switches == 1 and set(labels) == {0, 1}
+
+
+def test_generic_core_steers_into_what_the_labels_can_do():
+    """The same labels with a ``steer`` that rotates a direction into each label's
+    15-degree wedge. Extending only towards the goal (goal_bias 1), straight steps at 45
+    degrees never start; steered ones reach it, and every edge of the path is still one
+    that motion_valid accepts."""
+    cone = math.tan(math.radians(15))
+
+    def motion_valid(q, dq):
+        dq = np.atleast_2d(dq)
+        along_x = (dq[:, 0] > 0) & (np.abs(dq[:, 1]) <= cone * dq[:, 0] + 1e-15)
+        along_z = (dq[:, 1] > 0) & (np.abs(dq[:, 0]) <= cone * dq[:, 1] + 1e-15)
+        return np.stack([along_x, along_z], axis=1)
+
+    def steer(q, direction):
+        a = math.atan2(direction[1], direction[0])
+        out = np.full((2, 3), np.nan)
+        for label, axis in enumerate((0.0, math.pi / 2)):
+            off = (a - axis + math.pi) % (2 * math.pi) - math.pi
+            if abs(off) < math.pi / 2:
+                b = axis + max(-math.radians(15), min(math.radians(15), off))
+                out[label] = [1e-3 * math.cos(b), 1e-3 * math.sin(b), 0.0]
+        return out
+
+    settings = TRRTSettings(
+        rho=0.01,
+        max_switch_overs=99,
+        bounds_low=(0.0, 0.0, 0.0),
+        bounds_high=(0.01, 0.01, 0.0),
+        max_iterations=200,
+        time_limit=10.0,
+        goal_bias=1.0,
+    )
+
+    def valid(q):
+        return np.all((q >= -0.001) & (q <= 0.011), axis=1)
+
+    goal = np.array([0.01, 0.01, 0.0])
+    straight = TRRTStar(motion_valid, valid, 2, settings).plan(np.zeros(3), goal)
+    assert not straight.found and straight.tree.size == 1
+    result = TRRTStar(motion_valid, valid, 2, settings, steer=steer).plan(np.zeros(3), goal)
+    assert result.found and result.stats["steered"] > 0
+    q = result.tree.q[result.path]
+    for a, b, label in zip(q[:-1], q[1:], result.labels[1:], strict=True):
+        n = max(1, math.ceil(np.linalg.norm(b - a) / 1e-3 - 1e-9))
+        assert motion_valid(np.repeat(a[None], n, 0), np.repeat(((b - a) / n)[None], n, 0))[
+            :, label
+        ].all()
 
 
 def test_cli_plan_writes_a_plan_and_reports(tmp_path):

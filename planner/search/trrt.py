@@ -4,7 +4,12 @@ Like OMPL, the planner knows nothing of pushing: it asks
 
 - ``motion_valid(q, dq) -> (B, P) bool``: for B unit steps from q (B, 3) by dq (B, 3),
   which of the P *labels* (pushers) can make the step, and
-- ``state_valid(q) -> (B,) bool``: may the configuration be visited (grasp, workspace).
+- ``state_valid(q) -> (B,) bool``: may the configuration be visited (grasp, workspace),
+- optionally ``steer(q, direction) -> (P, 3)``: per label, a unit step from q (3,) that
+  ``motion_valid`` accepts, as close as the label can come to ``direction`` (NaN rows for
+  labels with none); like OMPL's directed control sampler. With it, an extension whose
+  straight step fails takes the closest feasible step instead, and stops only where no
+  label can move towards its target.
 
 Which pusher is in contact is part of the search state: every node keeps, per label, the
 cheapest way found to arrive there pushing with that label (cost, parent node, parent's
@@ -29,10 +34,14 @@ from planner.mechanics.geometry import Array
 
 MotionValidator = Callable[[Array, Array], Array]
 StateValidator = Callable[[Array], Array]
+Steer = Callable[[Array, Array], Array]
 
 NO_LABEL = -1
 # Unit steps of an extension checked per batch call after the first two.
 _CHUNK = 8
+# Steering: how much nearer (in cosine) another label's step must aim than the branch's
+# own label's to switch over.
+_KEEP_LABEL_BONUS = 0.3
 # Unit steps towards the goal checked ahead for each goal-extension candidate.
 _GOAL_LOOKAHEAD = 12
 
@@ -64,6 +73,17 @@ class TRRTSettings:
     """Once a plan exists, the fraction of iterations spent shortcutting it."""
     keep_pusher_rate: float = 0.4
     """Fraction of random extensions that only take steps with the parent's pusher."""
+    steer_goal_rate: float = 1.0
+    """With a ``steer`` callable: the share of extensions towards the goal that steer."""
+    steer_region_rate: float = 0.0
+    """... of extensions towards samples around the goal."""
+    steer_rate: float = 0.0
+    """... of random extensions (exploring: steering them grows long curved branches
+    that cost time and rarely help; measured with benchmarks/bench_steer.py)."""
+    steer_max_steps: int = 60
+    """Unit steps a steered extension may take."""
+    steer_min_progress: float = 0.0
+    """A steered step must aim at least this much (cosine) towards the target."""
     temperature: float = 0.05
     temperature_rate: float = 2.0
     max_fails: int = 20
@@ -251,7 +271,7 @@ class TRRTResult:
     """(time, iteration, cost, switch-overs, nodes) each time the best plan improved."""
     stats: dict[str, int]
     blocked: Blocked | None = None
-    """Set when no plan was found and the search ran (not for an invalid goal)."""
+    """Set when the budget (time, iterations, nodes) ended without a plan."""
 
 
 def sphere_directions(n: int) -> Array:
@@ -272,9 +292,11 @@ class TRRTStar:
         state_valid: StateValidator,
         labels: int,
         settings: TRRTSettings,
+        steer: Steer | None = None,
     ):
         self.motion_valid = motion_valid
         self.state_valid = state_valid
+        self.steer = steer
         self.labels = labels
         self.s = settings
         self.scale = np.array([1.0, 1.0, settings.rho])
@@ -440,7 +462,15 @@ class TRRTStar:
                     # Grow a branch that keeps one pusher: switch-overs are what the plan
                     # is ranked by, and branches that never switch are rare otherwise.
                     only = tree.best_label(parent) if parent else self.rng.integers(self.labels)
-            for node in self._extend(tree, nn, parent, target, goal, goal_scale, only):
+            rate = (
+                s.steer_goal_rate
+                if u < s.goal_bias
+                else s.steer_region_rate
+                if u < s.goal_bias + s.goal_region_bias
+                else s.steer_rate
+            )
+            steered = self.steer is not None and self.rng.random() < rate
+            for node in self._extend(tree, nn, parent, target, goal, goal_scale, only, steered):
                 if self.in_goal(tree.q[node], goal):
                     goal_nodes.append(node)
 
@@ -450,7 +480,8 @@ class TRRTStar:
         elapsed = time.perf_counter() - t0
         stats = dict(self.stats)
         if best is None:
-            blocked = None if reason == "invalid goal" else self._blocked(tree, goal)
+            budget = reason in ("time limit", "iteration limit", "node limit")
+            blocked = self._blocked(tree, goal) if budget else None
             return TRRTResult(False, reason, [], [], tree, it, elapsed, history, stats, blocked)
         nodes, labels = tree.path(*best)
         return TRRTResult(True, reason, nodes, labels, tree, it, elapsed, history, stats)
@@ -486,10 +517,13 @@ class TRRTStar:
         goal: Array,
         goal_scale: float,
         only: int | None = None,
+        steered: bool = False,
     ) -> list[int]:
         """Take unit steps from ``parent`` towards ``target`` while each passes the
         transition test, keeps the grasp and is a stable push (Algorithm 1's inner loop).
         Returns the nodes added."""
+        if steered:
+            return self._extend_steered(tree, nn, parent, target, goal, goal_scale, only)
         s = self.s
         q0 = tree.q[parent].copy()
         total = float(self.distance(q0, target))
@@ -524,6 +558,73 @@ class TRRTStar:
             self.stats["steps_added"] += 1
             parent = self._connect(tree, nn, parent, chain[k + 1], labels)
             added.append(parent)
+            if tree.size >= s.max_nodes:
+                break
+        return added
+
+    def _extend_steered(
+        self,
+        tree: Tree,
+        nn: NearestNeighbors,
+        parent: int,
+        target: Array,
+        goal: Array,
+        goal_scale: float,
+        only: int | None = None,
+    ) -> list[int]:
+        """:meth:`_extend` with steering: each unit step goes straight at ``target`` if
+        some label can make it, else takes the label's feasible step closest to that
+        direction (``steer``); the branch stops where no label can move towards the
+        target, at the transition test, or where the grasp is lost."""
+        s = self.s
+        allowed = np.ones(self.labels, dtype=bool)
+        if only is not None:
+            allowed = np.arange(self.labels) == only
+        q = tree.q[parent].copy()
+        cost = float(self.distance(q, goal)) / goal_scale
+        added: list[int] = []
+        # The label the branch pushes with: steering keeps it unless another label gets
+        # much nearer the target direction (each change is a switch-over).
+        current = tree.best_label(parent) if np.isfinite(tree.cost[parent]).any() else -1
+        for _ in range(s.steer_max_steps):
+            gap = target - q
+            dist = float(self.distance(q, target))
+            if dist < 1e-6 * s.step:
+                break
+            length = min(s.step, dist)
+            dq = gap * (length / dist)
+            labels = self.motion_valid(q, dq)[0] & allowed
+            if not labels.any():
+                steps = self.steer(q, gap)  # type: ignore[misc]
+                ok = allowed & ~np.isnan(steps[:, 0])
+                if not ok.any():
+                    self.stats["not_stable"] += 1
+                    break
+                toward = (steps * self.scale) @ (gap * self.scale) / (s.step * dist)
+                score = toward + _KEEP_LABEL_BONUS * (np.arange(self.labels) == current)
+                best = int(np.argmax(np.where(ok, score, -np.inf)))
+                if toward[best] <= s.steer_min_progress:
+                    self.stats["no_progress"] += 1
+                    break
+                dq = steps[best] * (length / s.step)
+                labels = self.motion_valid(q, dq)[0] & allowed
+                if not labels.any():  # the shortened last step
+                    self.stats["not_stable"] += 1
+                    break
+                self.stats["steered"] += 1
+            q_new = q + dq
+            new_cost = float(self.distance(q_new, goal)) / goal_scale
+            if not self._transition_test(new_cost - cost):
+                break
+            if not self.state_valid(q_new[None])[0]:
+                self.stats["grasp_lost"] += 1
+                break
+            self.stats["steps_added"] += 1
+            parent = self._connect(tree, nn, parent, q_new, labels)
+            added.append(parent)
+            q, cost = q_new, new_cost
+            if current < 0 or not labels[current]:
+                current = int(np.argmax(labels))
             if tree.size >= s.max_nodes:
                 break
         return added

@@ -1,0 +1,414 @@
+"""Motion cones (Chavan-Dafle, Holladay & Rodriguez, "In-hand manipulation via motion
+cones", RSS 2018): for a pose and a pusher, the set of object motions the pusher can
+produce while it sticks.
+
+A unit motion is a direction ``u`` (3,) in the planner's metric, ``dq = step * (ux, uz,
+u_theta / rho)``. The push is stable with pusher p iff the required wrench
+
+    R(u) = -(F(u) + G - I(u))        (paper eq. 8, object frame, scaled (fx, fz, ty/rho))
+
+lies in p's generalized friction cone ``{w : n_j . w <= 0}`` (face normals ``n_j``, constant
+in the object frame while the pusher sticks). ``F`` is the finger patch's friction wrench,
+``G`` gravity, ``I`` the quasi-dynamic inertia term.
+
+**The patch's limit surface.** ``F`` is taken from the ellipsoidal limit surface of the
+patch about its centre (Howe & Cutkosky 1996; the motion-cone papers use it too): with
+``t = (v_c, w)`` the twist at the patch centre and ``L = diag(f, f, m)`` (``f = mu N`` the
+largest friction force, ``m = mu N kappa`` the largest friction torque, ``kappa`` the mean
+distance of the pressure from the centre: ``2a/3`` for a uniform disc of radius a),
+
+    F_c = -L^2 t / |L t|.
+
+So with the *chart* ``y = L T u / |L T u|`` on the unit sphere (``T`` the linear map from
+``u`` to ``t``), ``F = -M y`` is linear in y (``M = P L``, ``P`` moving the wrench to the
+centre of mass and into the object frame), and without the inertia term the stable set
+is **exactly polyhedral in the chart**:
+
+    { y in S^2 : a_j . y <= b_j },   a_j = M^T n_j,   b_j = n_j . G.
+
+Without gravity (``b = 0``) it is a polyhedral cone in u as well (generators ``T^-1 L^-1
+M^-1 r_k`` of the pusher cone's rays ``r_k``: the RSS paper's motion cone). With gravity the
+faces are small circles on the chart's sphere: still exact in the chart, not a cone in u.
+The inertia term (at most ~0.3% of ``|F|`` in the built-ins: m * step / h^2 against
+mu N) is not linear in y; :meth:`PoseCone.contains` includes it exactly, the polyhedral
+description leaves it out, and :func:`steer` verifies every answer with the stable-push
+check, which includes it.
+
+**How exact.** Against a continuous patch with an ellipsoidal limit surface the set is
+exact. Against the discretised patch of :mod:`stable_push` (today's check) the ellipsoid
+matches the patch's friction wrench to 0.5% (median over random twists; 3% at the 95th
+percentile); the exceptions are rotations about a point very near one of the patch's
+points, where that point *sticks* and the check adds its friction polygon (a flat facet of
+the discrete limit surface the ellipsoid rounds off). Sticking is therefore not modelled in
+the cone: the cone is a proposal, the stable-push check (sticking included) is the
+verdict. :func:`steer` returns only motions the check accepts.
+
+Cached: the pushers' face normals (per scenario); per pose, the chart and the faces
+(``PoseCone``), built once per call of :meth:`MotionCones.at`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.mechanics.geometry import Array
+from planner.mechanics.stable_push import StablePushModel
+
+# Points per face circle when looking for the closest stable motion on the boundary.
+_CIRCLE_SAMPLES = 192
+# Fractions of the way from the boundary point to the cone's deepest probe tried, in
+# order, when the check rejects the boundary point itself.
+_PULL_IN = (0.01, 0.03, 0.07, 0.15)
+# Then fractions of the way to the set's deepest probe.
+_TOWARDS_DEEP = (0.3, 1.0)
+# Faces within this fraction of mu N of a boundary point count as active there.
+_ACTIVE = 0.01
+# A pose's boundary points are reused for poses within this many unit steps (metric); the
+# answers are still checked at the pose itself, and recomputed there if they all fail.
+_REUSE = 2.5
+
+
+def _unit(v: Array) -> Array:
+    return v / np.maximum(np.sqrt((v * v).sum(axis=-1, keepdims=True)), 1e-300)
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """Row-wise cross products of (n, 3) arrays (np.cross is slow for small arrays)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
+
+
+_ANGLES = 2 * np.pi * np.arange(_CIRCLE_SAMPLES) / _CIRCLE_SAMPLES
+_COS, _SIN = np.cos(_ANGLES), np.sin(_ANGLES)
+
+
+def sphere_points(n: int) -> Array:
+    """(n, 3) unit vectors spread evenly over the sphere (Fibonacci lattice)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(1.0 - z * z)
+    phi = math.pi * (3.0 - math.sqrt(5.0)) * k
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+@dataclass(frozen=True)
+class PatchLimitSurface:
+    """Ellipsoidal limit surface of the finger patch about its centre (gripper frame)."""
+
+    center: Array
+    """(2,) patch centre, gripper frame, m."""
+    force: float
+    """Largest friction force mu N (both pads), N."""
+    torque: float
+    """Largest friction torque about the centre, N m."""
+
+    @classmethod
+    def of_model(cls, model: StablePushModel) -> PatchLimitSurface:
+        """The model's patch: centre, mu N and, for the torque, mu N times the mean
+        distance of its contact points from the centre (uniform pressure)."""
+        f = model.fingers
+        centre = np.asarray(model.scenario.spec.fingers.center, dtype=float)
+        mu_n = f.friction * f.normal_force * f.count
+        kappa = float(np.linalg.norm(f.points - centre, axis=1).mean())
+        return cls(centre, mu_n, mu_n * kappa)
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Boundary and probe points of a pose's polyhedral sets (:meth:`PoseCone.boundary`)."""
+
+    u: Array
+    """(C, 3) unit metric motions."""
+    ok: Array
+    """(C, P) bool: inside pusher p's set."""
+    deep: Array
+    """(P, 3) the deepest probe of each pusher's set (NaN if empty)."""
+
+
+@dataclass(frozen=True)
+class PoseCone:
+    """All pushers' motion cones at one pose, in the chart ``y`` (see the module text).
+
+    ``to_chart`` (3, 3) maps a metric motion u to ``L T u`` (normalise for y);
+    ``faces`` (F, 3) the a_j of every pusher stacked, ``offsets`` (F,) the b_j, ``owner``
+    (F,) the pusher of each face; ``wrench_map`` (3, 3) ``M`` with ``F = -M y``;
+    ``gravity`` (3,) and ``inertia`` (3, 3) with ``I(u) = inertia @ u``; ``normals`` (F, 3)
+    the pusher cones' face normals (object frame, scaled).
+    """
+
+    q: Array
+    to_chart: Array
+    from_chart: Array
+    faces: Array
+    offsets: Array
+    owner: Array
+    wrench_map: Array
+    gravity: Array
+    inertia: Array
+    normals: Array
+    labels: int
+    pairs: tuple[Array, Array]
+    """Index pairs (i, j) of faces of the same pusher (where their circles may cross)."""
+    probes: Array
+    """(k, 3) fixed chart points, the deepest of which is a pusher's interior point."""
+    starts: Array
+    """(P,) index of each pusher's first face (faces are stored pusher after pusher)."""
+
+    def chart(self, u: Array) -> Array:
+        """(..., 3) chart points y of metric motions u (..., 3)."""
+        return _unit(u @ self.to_chart.T)
+
+    def motion(self, y: Array) -> Array:
+        """(..., 3) metric unit motions u of chart points y (..., 3)."""
+        return _unit(np.asarray(y) @ self.from_chart.T)
+
+    def required(self, u: Array) -> Array:
+        """(..., 3) required pusher wrench R(u) of unit motions u, inertia included."""
+        u = _unit(np.asarray(u, dtype=float))
+        return self.chart(u) @ self.wrench_map.T - self.gravity + u @ self.inertia.T
+
+    def depth(self, u: Array) -> Array:
+        """(..., P) signed depth -max_j n_j . R(u) of motions u (..., 3) in each pusher's
+        cone, N (positive inside); the exact ellipsoidal-patch answer."""
+        side = self.required(u) @ self.normals.T  # (..., F)
+        out = np.full((*np.shape(side)[:-1], self.labels), -np.inf)
+        for p in range(self.labels):
+            out[..., p] = -side[..., self.owner == p].max(axis=-1)
+        return out
+
+    def contains(self, u: Array) -> Array:
+        """(..., P) bool: is motion u inside each pusher's motion cone?"""
+        return self.depth(u) >= 0.0
+
+    def slack(self, y: Array) -> Array:
+        """(..., F) b_j - a_j . y of chart points y: the polyhedral description (no
+        inertia term), non-negative inside, N."""
+        return self.offsets - y @ self.faces.T
+
+    def boundary(self) -> Candidates:
+        """Points of every pusher's polyhedral set that any closest point may be: points on
+        every face's circle ``a_j . y = b_j``, the vertices where two circles cross, and
+        fixed probes (the deepest of which is the set's interior point). Depends on the
+        pose only, so it is computed once per pose and reused for every direction."""
+        y = np.concatenate([self._circle_points(), self._vertices(), self.probes])
+        # Faces are stored pusher after pusher: each pusher's worst slack is one reduceat.
+        worst = np.minimum.reduceat(self.slack(y), self.starts, axis=1)  # (C, P)
+        ok = worst >= -1e-9 * np.abs(self.offsets).max(initial=1.0)
+        u = _unit(y @ self.from_chart.T)
+        deep = u[np.argmax(worst, axis=0)]
+        deep[~ok.any(axis=0)] = np.nan
+        return Candidates(u, ok, deep)
+
+    def closest(self, d: Array, boundary: Candidates | None = None) -> tuple[Array, Array]:
+        """Per pusher, the motion of its polyhedral set closest (in angle, in the metric)
+        to the unit motion d (3,), and a deep interior motion to fall back towards:
+        ((P, 3), (P, 3)), NaN rows where the set is empty. The closest point is d itself
+        when d is inside, else one of the :meth:`boundary` points (48 per face circle:
+        within 4 degrees on the chart's sphere)."""
+        d = _unit(np.asarray(d, dtype=float))
+        b = self.boundary() if boundary is None else boundary
+        k = np.argmax(np.where(b.ok, (b.u @ d)[:, None], -np.inf), axis=0)
+        near = b.u[k]
+        near[~b.ok.any(axis=0)] = np.nan
+        y = _unit(self.to_chart @ d)
+        inside = np.minimum.reduceat(self.slack(y[None]), self.starts, axis=1)[0] >= 0
+        near[inside] = d
+        return near, b.deep
+
+    def _circle_points(self) -> Array:
+        """(F * K, 3) points on each face's circle {|y| = 1, a.y = b} (empty faces skip)."""
+        a_norm = np.linalg.norm(self.faces, axis=1)
+        c = self.offsets / np.maximum(a_norm, 1e-300)  # signed distance of the plane
+        hit = np.abs(c) < 1.0
+        if not hit.any():
+            return np.zeros((0, 3))
+        n = self.faces[hit] / a_norm[hit, None]
+        c = c[hit]
+        # An orthonormal basis (e1, e2) of each plane's direction space.
+        helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        e1 = _unit(_cross(n, helper))
+        e2 = _cross(n, e1)
+        r = np.sqrt(1.0 - c * c)
+        pts = (
+            c[:, None, None] * n[:, None, :]
+            + (r[:, None] * _COS)[..., None] * e1[:, None, :]
+            + (r[:, None] * _SIN)[..., None] * e2[:, None, :]
+        )
+        return pts.reshape(-1, 3)
+
+    def _vertices(self) -> Array:
+        """(V, 3) points where two faces' circles of one pusher cross on the sphere."""
+        i, j = self.pairs
+        a, b = self.faces[i], self.faces[j]
+        ca, cb = self.offsets[i], self.offsets[j]
+        line = _cross(a, b)
+        ll = np.maximum((line * line).sum(axis=1), 1e-300)
+        # The point of both planes nearest the origin, then along the line to |y| = 1
+        # (p0 . line = 0, so |p0 + t line|^2 = 1 gives t^2 = (1 - |p0|^2) / |line|^2).
+        p0 = (_cross(line, a) * cb[:, None] - _cross(line, b) * ca[:, None]) / ll[:, None]
+        rest = 1.0 - (p0 * p0).sum(axis=1)
+        ok = rest >= 0
+        t = np.sqrt(np.maximum(rest, 0.0) / ll)[:, None]
+        return np.concatenate([(p0 + t * line)[ok], (p0 - t * line)[ok]])
+
+
+class MotionCones:
+    """What the mechanics offers the planner besides the validity checks: per pose, each
+    pusher's motion cone, and :meth:`steer`, the closest stable motion to a desired one.
+
+    Built once per :class:`StablePushModel` (the pushers' robust cone faces and the patch's
+    limit surface do not change); each call builds the pose's chart.
+    """
+
+    def __init__(self, model: StablePushModel, step: float, shrink: float = 0.03):
+        self.model = model
+        self.shrink = shrink
+        """Distance (on the chart's unit sphere) by which the polyhedral sets are shrunk:
+        their boundary points then lie that deep inside, where the check accepts them
+        more often than right on the ellipsoid's boundary."""
+        self.step = step
+        self.patch = PatchLimitSurface.of_model(model)
+        self.rho = model.rho
+        # A point pusher's cone is a planar wedge: its plane counts as two opposite faces.
+        faces = [np.concatenate([c.faces, c.equalities, -c.equalities]) for c in model.robust_cones]
+        self.normals = np.concatenate(faces)
+        self.owner = np.concatenate([np.full(len(f), i) for i, f in enumerate(faces)]).astype(int)
+        self.labels = len(model.pushers)
+        self.metric = np.array([1.0, 1.0, self.rho])
+        i, j = np.triu_indices(len(self.owner), k=1)
+        same = self.owner[i] == self.owner[j]
+        self.pairs = (i[same], j[same])
+        self.probes = sphere_points(96)
+        self.starts = np.searchsorted(self.owner, np.arange(self.labels))
+        self._cached: tuple[Array, PoseCone, Candidates] | None = None
+
+    def at(self, q: Array) -> PoseCone:
+        """The motion cones of every pusher at pose q (3,)."""
+        m = self.model
+        x, z, theta = (float(v) for v in q)
+        c, s = math.cos(theta), math.sin(theta)
+        rho = self.rho
+        # Twist at the patch centre from the metric motion u (per unit of step / h).
+        pc = self.patch.center
+        t_map = np.array(
+            [[1.0, 0.0, (pc[1] - z) / rho], [0.0, 1.0, -(pc[0] - x) / rho], [0.0, 0.0, 1 / rho]]
+        )
+        lsq = np.diag([self.patch.force, self.patch.force, self.patch.torque])
+        # Wrench at the patch centre (gripper frame) -> about the COM, object frame, scaled.
+        com = np.array([c * m.com[0] + s * m.com[1] + x, -s * m.com[0] + c * m.com[1] + z])
+        r = pc - com
+        to_com = np.array([[c, -s, 0.0], [s, c, 0.0], [r[1] / rho, -r[0] / rho, 1 / rho]])
+        wrench_map = to_com @ lsq
+        gravity = np.array([s * m.weight, -c * m.weight, 0.0])
+        # Inertia: M a of the COM, per unit metric motion, object frame, scaled.
+        k = self.step / m.h**2
+        vcom = np.array(
+            [[1.0, 0.0, (com[1] - z) / rho], [0.0, 1.0, -(com[0] - x) / rho], [0, 0, 1 / rho]]
+        )
+        mass = np.diag([m.mass, m.mass, m.inertia])
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1 / rho]])
+        inertia = k * rot @ mass @ vcom
+        faces = self.normals @ wrench_map
+        return PoseCone(
+            q=np.asarray(q, dtype=float),
+            to_chart=lsq @ t_map,
+            from_chart=np.linalg.inv(lsq @ t_map),
+            faces=faces,
+            offsets=self.normals @ gravity - self.shrink * np.linalg.norm(faces, axis=1),
+            owner=self.owner,
+            wrench_map=wrench_map,
+            gravity=gravity,
+            inertia=inertia,
+            normals=self.normals,
+            labels=self.labels,
+            pairs=self.pairs,
+            probes=self.probes,
+            starts=self.starts,
+        )
+
+    def steer(self, q: Array, direction: Array) -> Array:
+        """(P, 3) per pusher the stable unit step dq from pose q (3,) closest to the motion
+        ``direction`` (3,) (q coordinates), NaN rows where none was found.
+
+        The closest point of each pusher's polyhedral set (:meth:`PoseCone.closest`); if
+        the stable-push check rejects it (the limit surface is an approximation, and the
+        inertia term is left out), points on the arc from it towards the set's deepest
+        probe, nearest first. Every row returned passes the check for its pusher."""
+        q = np.asarray(q, dtype=float)
+        d = _unit(np.asarray(direction, dtype=float) * self.metric)
+        out = np.full((self.labels, 3), np.nan)
+        fresh = self._cached is None or (
+            np.linalg.norm((q - self._cached[0]) * self.metric) > _REUSE * self.step
+        )
+        if fresh:
+            cone = self.at(q)
+            self._cached = (q.copy(), cone, cone.boundary())
+        todo = self._pull_in(q, d, out, *self._cached[1:])
+        if len(todo) and not fresh:
+            # The reused pose's sets were too far off here: once more, from this pose.
+            cone = self.at(q)
+            self._cached = (q.copy(), cone, cone.boundary())
+            self._pull_in(q, d, out, *self._cached[1:], only=todo)
+        return out
+
+    def _inward(self, cone: PoseCone, near: Array, deep: Array, p: int) -> Iterator[Array]:
+        """Motions (3,) from ``near`` into pusher p's set, nearest first: ``near``, then
+        along the chart sphere against the faces active there (by 0.6 to 9 degrees in u),
+        then on the arc to the deepest probe ``deep``. Lazily: the first usually does."""
+        yield near
+        y = cone.chart(near)
+        own = cone.owner == p
+        a = cone.faces[own]
+        slack = cone.offsets[own] - a @ y
+        active = slack < _ACTIVE * self.patch.force
+        if active.any():
+            g = -a[active].sum(axis=0)
+            g -= (g @ y) * y  # tangent to the sphere at y
+            # The same direction in u, where the angles are measured.
+            v = cone.motion(_unit(y + 1e-6 * g / max(float(np.linalg.norm(g)), 1e-300))) - near
+            size = float(np.linalg.norm(v))
+            if size > 0:
+                for t in _PULL_IN:
+                    yield _unit(near + t * (v / size))
+        for f in _TOWARDS_DEEP:
+            yield _unit(near * (1 - f) + deep * f)
+
+    def _pull_in(
+        self,
+        q: Array,
+        d: Array,
+        out: Array,
+        cone: PoseCone,
+        boundary: Candidates,
+        only: Array | None = None,
+    ) -> Array:
+        """Fill ``out`` (P, 3) with checked steps along the arc from each pusher's closest
+        point towards its deep point, nearest first. Returns the pushers left without."""
+        near, deep = cone.closest(d, boundary)
+        todo = np.flatnonzero(~np.isnan(near[:, 0]))
+        if only is not None:
+            todo = np.intersect1d(todo, only)
+        left = []
+        for p in todo:
+            for u in self._inward(cone, near[p], deep[p], p):
+                dq = self.step * u / self.metric
+                # One motion at a time: the check's single-motion path is the fast one.
+                if self.model.feasible_pushers(q, dq)[0, p]:
+                    out[p] = dq
+                    break
+            else:
+                left.append(p)
+        return np.asarray(left, dtype=int)
+
+
+__all__ = ["Candidates", "MotionCones", "PatchLimitSurface", "PoseCone", "sphere_points"]
