@@ -14,8 +14,8 @@ in the object frame while the pusher sticks). ``F`` is the finger patch's fricti
 **The patch's limit surface.** ``F`` is taken from the ellipsoidal limit surface of the
 patch about its centre (Howe & Cutkosky 1996; the motion-cone papers use it too): with
 ``t = (v_c, w)`` the twist at the patch centre and ``L = diag(f, f, m)`` (``f = mu N`` the
-largest friction force, ``m = mu N kappa`` the largest friction torque, ``kappa`` the mean
-distance of the pressure from the centre: ``2a/3`` for a uniform disc of radius a),
+largest friction force, ``m = (2/3) mu N a`` the largest friction torque of a uniform disc
+of radius a: the extremes of :class:`planner.mechanics.limit_surface.LimitSurface`),
 
     F_c = -L^2 t / |L t|.
 
@@ -114,13 +114,10 @@ class PatchLimitSurface:
 
     @classmethod
     def of_model(cls, model: StablePushModel) -> PatchLimitSurface:
-        """The model's patch: centre, mu N and, for the torque, mu N times the mean
-        distance of its contact points from the centre (uniform pressure)."""
-        f = model.fingers
-        centre = np.asarray(model.scenario.spec.fingers.center, dtype=float)
-        mu_n = f.friction * f.normal_force * f.count
-        kappa = float(np.linalg.norm(f.points - centre, axis=1).mean())
-        return cls(centre, mu_n, mu_n * kappa)
+        """The ellipsoid through the extremes of the model's patch limit surface
+        (:mod:`planner.mechanics.limit_surface`): mu N and (2/3) mu N R."""
+        s = model.surface
+        return cls(np.asarray(model.patch_center, dtype=float), s.force_limit, s.torque_limit)
 
 
 @dataclass(frozen=True)
