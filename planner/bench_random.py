@@ -2,9 +2,11 @@
 
 The generator, per scenario (seeded by ``--goal-seed`` and the scenario's name, so every
 scenario's goals are fixed whatever else runs): draw the goal's offset from the start
-uniformly in ``[-20, 20] mm x [-20, 20] mm x [-60, 60] deg`` (``--reach``), and keep it
-only if the whole finger patch lies inside the profile at the goal (the grasp holds
-there; :func:`planner.scenario.patch_on_profile`); redraw otherwise. Goal k is planned with
+uniformly in ``[-20, 20] mm x [-20, 20] mm x [-60, 60] deg``, and keep it only if the
+whole finger patch lies inside the profile at the goal
+(:func:`planner.scenario.patch_on_profile`) and the grasp alone holds the object at rest
+there (:meth:`StablePushModel.hold_margins`: a pusher must be able to leave it there);
+redraw otherwise. Goal k is planned with
 planner seed k.
 
 Each goal is planned until the first plan (any number of switch-overs, as the scene's
@@ -45,11 +47,12 @@ def random_goals(
     span = np.array([reach[0], reach[0], reach[1]])
     f = scenario.spec.fingers
     centre = np.asarray(f.center, dtype=float)
+    model = StablePushModel(scenario)
     out: list[np.ndarray] = []
     for _ in range(1000):
         cand = scenario.start + rng.uniform(-span, span, size=(64, 3))
-        ok = patch_on_profile(scenario.polygon, centre, f.radius, cand)
-        out.extend(cand[ok])
+        cand = cand[patch_on_profile(scenario.polygon, centre, f.radius, cand)]
+        out.extend(cand[model.hold_margins(cand) > 0.0])
         if len(out) >= count:
             return np.asarray(out[:count])
     raise ValueError(f"{scenario.name}: fewer than {count} in-grasp goals within reach")

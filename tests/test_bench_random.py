@@ -9,6 +9,7 @@ import numpy as np
 from conftest import run_prepush
 
 from planner.bench_random import random_goals
+from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import builtin_names, load_scenario
 
 
@@ -21,6 +22,7 @@ def test_random_goals_are_seeded_in_reach_and_keep_the_grasp():
         off = goals - s.start
         assert np.all(np.abs(off[:, :2]) <= 0.02) and np.all(np.abs(off[:, 2]) <= math.radians(60))
         assert all(s.grasp_maintained(g) for g in goals)
+        assert (StablePushModel(s).hold_margins(goals) > 0).all()
         # Spread over the box, not bunched: both signs of every coordinate occur.
         assert np.all((off > 0).any(axis=0)) and np.all((off < 0).any(axis=0))
 
