@@ -6,10 +6,10 @@
   ``--jobs`` trivial plans (a 1 mm slide of the quick built-in, a few ms of planning) one
   after the other; for each it times submit -> running event -> done event and subtracts
   the plan's own ``planning_time_s``. The remainder is what the engine costs per job.
-- **Scene re-plan**: the scene's planner (``server.scene``'s ``ScenePlanner`` on the engine,
-  or the old ``server.scene_worker.PlanWorker``: whichever this checkout has) re-plans
-  the scene's default scenario ``--replans`` times, stopping at the first plan as the
-  scene does; each is timed from ``submit`` to the ``done`` message.
+- **Scene re-plan**: the scene's default scenario re-planned ``--replans`` times, stopping
+  at the first plan as the scene does, timed from submit to the finished plan: through
+  the scene's own process (``server.scene_worker.PlanWorker``) and, alternately, as one
+  task on the Dask engine (one worker), so that both see the same load.
 
 Medians (and p90) in milliseconds. The same script ran on the commit before the engine
 changed, so the two can be compared side by side (see the README).
@@ -85,50 +85,69 @@ async def job_overhead(jobs: int) -> dict[str, dict[str, float]]:
     }
 
 
-def _scene_planner(sink):
-    try:
-        from server.scene_worker import PlanWorker
-
-        return PlanWorker(sink), "scene_worker.PlanWorker"
-    except ImportError:
-        from server.engine import Engine, ScenePlanner
-
-        engine = Engine.start(workers=1, reserve=1)
-        planner = ScenePlanner(engine, sink)
-        planner.engine_owned = engine
-        return planner, "engine ScenePlanner"
-
-
 def scene_replan(replans: int) -> dict:
+    """The scene's re-plan through its own process (``PlanWorker``) and the same plan as
+    a task on the Dask engine (one worker), alternately, so both see the same load."""
+    from server.scene_worker import PlanWorker
+
     events: queue.Queue = queue.Queue()
-    planner, kind = _scene_planner(events.put)
-    scenario_json = load_scenario(QUICK).to_json()
+    worker = PlanWorker(events.put)
+    engine = None
     try:
-        times, plan_times = [], []
+        from server.engine import Engine
+    except ImportError:  # the commit before the engine
+        Engine = None
+    if Engine is not None:
+        engine = Engine.start(workers=1)
+    scenario_json = load_scenario(QUICK).to_json()
+
+    def via_worker() -> tuple[float, float]:
+        t0 = time.perf_counter()
+        job = worker.submit(scenario_json, {"first_plan": True})
+        while True:
+            msg = events.get(timeout=60)
+            if msg[1] == job and msg[0] in ("done", "error"):
+                break
+        assert msg[0] == "done", msg
+        return time.perf_counter() - t0, json.loads(msg[2]["plan"])["planning_time_s"]
+
+    def via_engine(k: int) -> tuple[float, float]:
+        done: queue.Queue = queue.Queue()
+        t0 = time.perf_counter()
+        engine.submit(
+            f"bench-{os.getpid()}-{k}",
+            scenario_json,
+            {"first_plan": True, "progress_interval": 0.05},
+            on_event=lambda msg: None,
+            on_done=done.put,
+        )
+        out = done.get(timeout=60)
+        assert out.status == "done", out
+        return time.perf_counter() - t0, json.loads(out.result["plan"])["planning_time_s"]
+
+    rows: dict[str, list[tuple[float, float]]] = {"worker": [], "engine": []}
+    try:
         for k in range(replans + 1):
-            t0 = time.perf_counter()
-            job = planner.submit(scenario_json, {"first_plan": True})
-            while True:
-                msg = events.get(timeout=60)
-                if msg[1] == job and msg[0] in ("done", "error"):
-                    break
-            dt = time.perf_counter() - t0
-            assert msg[0] == "done", msg
+            w = via_worker()
+            e = via_engine(k) if engine is not None else None
             if k == 0:
                 continue  # warm-up
-            times.append(dt)
-            plan_times.append(json.loads(msg[2]["plan"])["planning_time_s"])
+            rows["worker"].append(w)
+            if e is not None:
+                rows["engine"].append(e)
     finally:
-        planner.close()
-        engine = getattr(planner, "engine_owned", None)
+        worker.close()
         if engine is not None:
             engine.close()
-    return {
-        "kind": kind,
-        "replan": _stats(times),
-        "planning": _stats(plan_times),
-        "overhead": _stats([t - p for t, p in zip(times, plan_times, strict=True)]),
-    }
+    out = {}
+    for kind, values in rows.items():
+        if values:
+            out[kind] = {
+                "replan": _stats([t for t, _ in values]),
+                "planning": _stats([p for _, p in values]),
+                "overhead": _stats([t - p for t, p in values]),
+            }
+    return out
 
 
 def main() -> int:
@@ -142,12 +161,11 @@ def main() -> int:
         "jobs": asyncio.run(job_overhead(args.jobs)),
         "scene": scene_replan(args.replans),
     }
-    j, s = out["jobs"], out["scene"]
     print(f"load average {out['load'][0]:.2f}")
-    for what, part, names in (
-        ("job", j, ("submit_to_running", "submit_to_done", "overhead")),
-        (f"scene ({s['kind']})", s, ("replan", "planning", "overhead")),
-    ):
+    parts = [("job", out["jobs"], ("submit_to_running", "submit_to_done", "overhead"))]
+    for kind, part in out["scene"].items():
+        parts.append((f"scene re-plan via {kind}", part, ("replan", "planning", "overhead")))
+    for what, part, names in parts:
         for name in names:
             st = part[name]
             print(f"{what} {name}: median {st['median_ms']:.1f} ms, p90 {st['p90_ms']:.1f} ms")

@@ -296,6 +296,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--db", help="SQLite job store path")
     p.add_argument("--scenario", help="scenario shown first in the scene")
     p.add_argument("--no-scene", action="store_true", help="API only")
+    p.add_argument(
+        "--cluster",
+        metavar="tcp://HOST:PORT",
+        help="plan on this Dask scheduler (default: $PREPUSH_CLUSTER, else an embedded one)",
+    )
     p.set_defaults(func=cmd_serve)
 
     _add_scenario_commands(sub)

@@ -2,7 +2,8 @@
 
 ``create_app(db_path, scene=False)`` builds the app; its lifespan opens the SQLite job
 store, starts the planner worker processes and (with ``scene=True``) the live Viser scene
-from :mod:`server.scene`. ``app.state.jobs`` is the :class:`~server.workers.JobManager`.
+from :mod:`server.scene`. ``app.state.jobs`` is the :class:`~server.workers.JobManager`,
+whose ``engine`` (:mod:`server.engine`, Dask) runs every plan.
 """
 
 from __future__ import annotations
@@ -710,6 +711,7 @@ def create_app(
     scenario: str | None = None,
     host: str = "127.0.0.1",
     workers: int | None = None,
+    cluster: str | None = None,
     max_time_limit: float = DEFAULT_LIMITS["max_time_limit"],
     max_batch: int = DEFAULT_LIMITS["max_batch"],
     max_body: int = DEFAULT_LIMITS["max_body"],
@@ -723,7 +725,9 @@ def create_app(
     """The app. With ``scene=True`` it includes :mod:`server.scene`'s router and runs its
     ``scene_lifespan``; with ``scene=False`` nothing of viser is imported. ``hosts``: the
     ``Host`` names answered (default :func:`allowed_hosts` of ``host``); ``keep_days`` and
-    ``max_jobs``: the job store's retention (None: keep)."""
+    ``max_jobs``: the job store's retention (None: keep). Plans run on
+    the Dask scheduler at ``cluster``, else on an embedded cluster of ``workers``
+    processes; the scene keeps its own planning process (:mod:`server.scene_worker`)."""
     scene_mod = None
     if scene:
         try:
@@ -737,7 +741,12 @@ def create_app(
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         store = JobStore(db_path)
-        jobs = JobManager(store, workers=workers, max_queued=max_queued)
+        jobs = JobManager(
+            store,
+            workers=workers,
+            cluster=cluster,
+            max_queued=max_queued,
+        )
         await jobs.start()
         app.state.jobs = jobs
         retention = asyncio.create_task(_retain(app), name="prepush-retention")

@@ -9,7 +9,9 @@ and ``PREPUSH_WORKERS`` (planner processes, default: the usable cores). Retentio
 ``PREPUSH_KEEP_DAYS`` (finished jobs older are deleted, default 30; 0 = keep forever) and
 ``PREPUSH_MAX_JOBS`` (the oldest finished jobs beyond are deleted, default 100000; 0 = no
 cap). ``PREPUSH_ALLOWED_HOSTS`` (comma-separated) adds ``Host`` names the server answers
-to besides loopback and ``--host``.
+to besides loopback and ``--host``. Plans run on an
+embedded Dask cluster, or on the scheduler at ``--cluster tcp://HOST:PORT`` (or
+``$PREPUSH_CLUSTER``).
 """
 
 from __future__ import annotations
@@ -117,6 +119,7 @@ def serve(args) -> int:
             scenario=getattr(args, "scenario", None),
             host=host,
             workers=int(workers) if workers else None,
+            cluster=getattr(args, "cluster", None) or os.environ.get("PREPUSH_CLUSTER") or None,
             max_time_limit=_env_number("PREPUSH_MAX_TIME_LIMIT", DEFAULT_LIMITS["max_time_limit"]),
             max_batch=_env_number("PREPUSH_MAX_BATCH", DEFAULT_LIMITS["max_batch"], int),
             max_body=_env_number("PREPUSH_MAX_BODY", DEFAULT_LIMITS["max_body"], int),

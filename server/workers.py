@@ -1,13 +1,11 @@
-"""Planning in worker processes, and the job manager that runs on the server's event loop.
+"""The job manager: planning jobs queued in SQLite, run as tasks on the Dask engine.
 
-- :class:`WorkerPool` keeps N planner processes (``spawn``), one duplex pipe each. The
-  server sends ``run``/``cancel``/``stop``; a worker sends ``progress`` (coalesced, with the
-  tree edges added since its last report as plain lists), then ``done`` or ``failed``.
-  One reader thread per worker hands every message to the event loop with
-  ``loop.call_soon_threadsafe``; planning never runs on the loop.
-- :class:`JobManager` owns the queue, dispatches jobs to idle workers, persists every state
-  change in the :class:`~server.jobs.JobStore`, fans events out to subscribers (the SSE
-  endpoint, the scene) and enforces the time budget with a watchdog.
+:class:`JobManager` owns the queue of the :class:`~server.jobs.JobStore` (the record of
+truth), hands jobs to the :class:`~server.engine.Engine` as worker threads come free
+, persists every state change, fans events
+out to subscribers (the SSE endpoint, the scene) and enforces the time budget with a
+watchdog. A job is ``running`` from the moment its task starts on a worker; a task whose
+worker dies is run again by Dask (bounded), and its result is written once.
 
 All :class:`JobManager` methods must be called on the event loop's thread.
 """
@@ -19,50 +17,33 @@ import collections
 import contextlib
 import json
 import logging
-import math
-import multiprocessing
 import os
 import secrets
-import signal
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from server.engine import Engine, Outcome, decode_tree, finite, usable_cores
 from server.jobs import INTERRUPTED_MESSAGE, JobStore
 
 log = logging.getLogger("uvicorn.error")
 
-PROGRESS_INTERVAL = 0.2
-"""Seconds between progress messages a worker sends (tree edges are batched in them)."""
 DB_PROGRESS_INTERVAL = 1.0
 """Seconds between progress writes to the database for one job."""
-CANCEL_POLL = 0.01
 REPLAY_EDGES = 20_000
 """Tree edges kept per running job for late subscribers (~400 bytes each in memory); a
 subscriber that comes later than that sees the tree from where it joined."""
 SUBSCRIBER_QUEUE = 4096
-MAX_START_CRASHES = 3
+REFRESH_INTERVAL = 1.0
+"""Seconds between looks at the cluster's size."""
 
 
 def default_workers() -> int:
     env = os.environ.get("PREPUSH_WORKERS")
     if env:
         return max(1, int(env))
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        n = os.cpu_count() or 1
-    return max(1, n)
-
-
-def finite(x: Any) -> float | None:
-    """JSON-safe float: None for None, inf and NaN."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+    return usable_cores()
 
 
 def job_error_message(exc: BaseException) -> str:
@@ -71,226 +52,6 @@ def job_error_message(exc: BaseException) -> str:
     text = str(exc).strip() or "no message"
     text = text if len(text) <= 1000 else text[:1000] + "…"
     return f"the planner failed: {type(exc).__name__}: {text}"
-
-
-# ============================================================================ worker side
-
-
-def _worker_main(conn, index: int) -> None:  # pragma: no cover - runs in a child process
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
-    with contextlib.suppress(OSError, AttributeError, ValueError):
-        # Planning yields to the API: the server stays responsive while plans run.
-        os.nice(int(os.environ.get("PREPUSH_WORKER_NICE", "5")))
-    import planner.planning  # noqa: F401  (import once, before the first job)
-
-    try:
-        conn.send(("ready", os.getpid()))
-    except OSError:
-        return
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg[0] == "stop":
-            return
-        if msg[0] != "run":
-            continue  # a cancel for a job that has already finished
-        run = _JobRun(conn, msg[1])
-        reply = run.run(msg[2])
-        try:
-            conn.send(reply)
-        except OSError:
-            return
-        if run.gone:
-            return
-
-
-class _JobRun:
-    """One plan in a worker: progress out (coalesced), cancel in (polled)."""
-
-    def __init__(self, conn, job_id: str):
-        self.conn = conn
-        self.job_id = job_id
-        self.cancelled = False
-        self.gone = False
-        self.last_poll = 0.0
-        self.last_send = 0.0
-        self.edges: list = []
-        self.labels: list = []
-
-    def run(self, scenario_json: str) -> tuple:
-        from planner.planning import plan_regrasp
-        from planner.scenario import parse_scenario
-
-        try:
-            scenario = parse_scenario(scenario_json, source=f"job {self.job_id}")
-            plan = plan_regrasp(
-                scenario, on_progress=self.on_progress, should_stop=self.should_stop
-            )
-            return ("done", self.job_id, plan.model_dump_json(), self.cancelled)
-        except Exception as exc:
-            log.error("plan job %s failed", self.job_id, exc_info=True)  # the server's log
-            return ("failed", self.job_id, job_error_message(exc))
-
-    def should_stop(self) -> bool:
-        now = time.monotonic()
-        if now - self.last_poll < CANCEL_POLL:
-            return self.cancelled
-        self.last_poll = now
-        try:
-            while self.conn.poll():
-                m = self.conn.recv()
-                if m[0] == "stop" or (m[0] == "cancel" and m[1] == self.job_id):
-                    self.cancelled = True
-                    self.gone = self.gone or m[0] == "stop"
-        except (EOFError, OSError):  # the server is gone
-            self.cancelled = self.gone = True
-        return self.cancelled
-
-    def on_progress(self, p) -> None:
-        import numpy as np
-
-        if len(p.new_edges):
-            self.edges.append(p.new_edges)
-            self.labels.append(p.new_labels)
-        now = time.monotonic()
-        if not p.done and now - self.last_send < PROGRESS_INTERVAL:
-            return
-        self.last_send = now
-        e = np.concatenate(self.edges) if self.edges else np.zeros((0, 2, 3))
-        lab = np.concatenate(self.labels) if self.labels else np.zeros(0, dtype=int)
-        self.edges.clear()
-        self.labels.clear()
-        progress = {
-            "iteration": int(p.iteration),
-            "nodes": int(p.nodes),
-            "elapsed": float(p.elapsed),
-            "best_cost": finite(p.best_cost),
-            "best_switch_overs": p.best_switch_overs,
-            "temperature": finite(p.temperature),
-            "done": bool(p.done),
-        }
-        with contextlib.suppress(OSError):
-            self.conn.send(
-                ("progress", self.job_id, progress, np.round(e, 6).tolist(), lab.tolist())
-            )
-
-
-# ============================================================================ server side
-
-
-@dataclass
-class _Worker:
-    index: int
-    generation: int
-    process: Any
-    conn: Any
-    job: str | None = None
-    ready: bool = False
-    pid: int | None = None
-    crashes: int = 0
-    """Consecutive deaths of this slot's processes before they became ready."""
-
-
-class WorkerPool:
-    """N planner processes; ``on_message(index, generation, msg)`` runs on the loop."""
-
-    def __init__(
-        self,
-        size: int,
-        loop: asyncio.AbstractEventLoop,
-        on_message: Callable[[int, int, tuple], None],
-    ):
-        self.size = size
-        self.loop = loop
-        self.on_message = on_message
-        self.ctx = multiprocessing.get_context("spawn")
-        self.workers: list[_Worker] = []
-        self._generation = 0
-        self.stopping = False
-
-    def start(self) -> None:
-        self.workers = [self._spawn(i) for i in range(self.size)]
-
-    def _spawn(self, index: int) -> _Worker:
-        self._generation += 1
-        parent, child = self.ctx.Pipe(duplex=True)
-        proc = self.ctx.Process(
-            target=_worker_main,
-            args=(child, index),
-            name=f"prepush-planner-{index}",
-            daemon=True,
-        )
-        proc.start()
-        child.close()
-        w = _Worker(index, self._generation, proc, parent)
-        threading.Thread(
-            target=self._read, args=(w,), name=f"prepush-reader-{index}", daemon=True
-        ).start()
-        return w
-
-    def _read(self, w: _Worker) -> None:
-        while True:
-            try:
-                msg = w.conn.recv()
-            except (EOFError, OSError):
-                break
-            except Exception as exc:  # unpicklable message: treat the worker as broken
-                log.error("planner worker %d sent a bad message: %s", w.index, exc)
-                break
-            self._post(w, msg)
-        w.process.join(timeout=5)
-        self._post(w, ("died", w.process.exitcode))
-
-    def _post(self, w: _Worker, msg: tuple) -> None:
-        with contextlib.suppress(RuntimeError):  # loop closed at shutdown
-            self.loop.call_soon_threadsafe(self.on_message, w.index, w.generation, msg)
-
-    def respawn(self, index: int) -> _Worker | None:
-        """A new process in slot ``index``; None when that slot keeps crashing at start."""
-        old = self.workers[index]
-        with contextlib.suppress(OSError):
-            old.conn.close()
-        crashes = 0 if old.ready else old.crashes + 1
-        if crashes > MAX_START_CRASHES:
-            log.error("planner worker %d keeps dying at start; not restarting it", index)
-            return None
-        w = self._spawn(index)
-        w.crashes = crashes
-        self.workers[index] = w
-        return w
-
-    def send(self, w: _Worker, msg: tuple) -> bool:
-        try:
-            w.conn.send(msg)
-            return True
-        except (OSError, ValueError):
-            return False
-
-    def kill(self, w: _Worker) -> None:
-        with contextlib.suppress(Exception):
-            w.process.kill()
-
-    def alive(self) -> int:
-        return sum(1 for w in self.workers if w.process.is_alive())
-
-    def ready(self) -> int:
-        return sum(1 for w in self.workers if w.ready and w.process.is_alive())
-
-    async def stop(self, timeout: float = 2.0) -> None:
-        self.stopping = True
-        for w in self.workers:
-            self.send(w, ("stop",))
-        deadline = time.monotonic() + timeout
-        for w in self.workers:
-            remaining = max(0.0, deadline - time.monotonic())
-            await asyncio.to_thread(w.process.join, remaining)
-            if w.process.is_alive():
-                w.process.kill()
-                await asyncio.to_thread(w.process.join, 1.0)
-            with contextlib.suppress(OSError):
-                w.conn.close()
 
 
 # ---------------------------------------------------------------------------- live state
@@ -304,7 +65,9 @@ class _Live:
     time_limit: float
     status: str = "queued"
     progress: dict[str, Any] = field(default_factory=dict)
-    worker: int | None = None
+    worker: str | None = None
+    dispatched: bool = False
+    attempts: int = 0
     started: float | None = None
     cancel_requested: bool = False
     cancel_sent: float | None = None
@@ -394,19 +157,27 @@ class JobManager:
         store: JobStore,
         *,
         workers: int | None = None,
+        cluster: str | None = None,
+        engine: Engine | None = None,
         max_queued: int = 10_000,
         budget_grace: float = 10.0,
         cancel_grace: float = 5.0,
     ):
+        """``cluster``: a Dask scheduler's address, else an embedded cluster of
+        ``workers`` processes is started; ``engine``: one already running (not closed
+        by :meth:`stop`)."""
         self.store = store
         self.size = workers or default_workers()
+        self.cluster = cluster
         self.max_queued = max_queued
         self.budget_grace = budget_grace
         self.cancel_grace = cancel_grace
-        self.pool: WorkerPool | None = None
+        self.engine: Engine | None = engine
+        self._owns_engine = engine is None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._queue: collections.deque[str] = collections.deque()
         self._live: dict[str, _Live] = {}
+        self._in_flight = 0
         self._watchdog: asyncio.Task | None = None
         self.closing = False
         self.recovered = {"interrupted": 0, "requeued": 0}
@@ -422,8 +193,9 @@ class JobManager:
             if job is not None:
                 self._live[job_id] = _Live(job_id, job["time_limit"])
                 self._queue.append(job_id)
-        self.pool = WorkerPool(self.size, self.loop, self._on_message)
-        self.pool.start()
+        if self.engine is None:
+            self.engine = await asyncio.to_thread(Engine.start, self.cluster, workers=self.size)
+        self._dispatch()
         self._watchdog = asyncio.create_task(self._watch(), name="prepush-watchdog")
 
     async def stop(self) -> None:
@@ -440,8 +212,12 @@ class JobManager:
                     live.id, "interrupted", progress=live.progress, error=INTERRUPTED_MESSAGE
                 )
                 live.status = "interrupted"
-        if self.pool is not None:
-            await self.pool.stop()
+        if self.engine is not None:
+            for live in self._live.values():
+                if live.dispatched:
+                    self.engine.cancel(live.id, started=live.status == "running")
+            if self._owns_engine:
+                await asyncio.to_thread(self.engine.close)
 
     def close_streams(self) -> None:
         """End every event stream now (server shutdown: open streams block it)."""
@@ -552,7 +328,8 @@ class JobManager:
         return batch
 
     def cancel(self, job_id: str) -> dict[str, Any] | None:
-        """Cancel a queued or running job (a running one stops within ~50 ms); returns the
+        """Cancel a queued or running job (a running one stops within milliseconds: its
+        task's Dask Event is set); returns the
         job record, None if there is no such job. Finished jobs are left as they are."""
         job = self.store.get(job_id, with_plan=False)
         if job is None:
@@ -563,11 +340,14 @@ class JobManager:
         live.cancel_requested = True
         self.store.set_cancel_requested(job_id)
         if live.status == "queued":
-            with contextlib.suppress(ValueError):
-                self._queue.remove(job_id)
+            if live.dispatched and self.engine is not None:
+                self.engine.cancel(job_id, started=False)
+            else:
+                with contextlib.suppress(ValueError):
+                    self._queue.remove(job_id)
             self._finish(live, "cancelled", error=None)
         elif live.status == "running" and live.cancel_sent is None:
-            self._send_cancel(live)
+            self._cancel_task(live)
         return self.get(job_id)
 
     def cancel_batch(self, batch_id: str) -> dict[str, Any] | None:
@@ -613,12 +393,17 @@ class JobManager:
             live.subscribers.discard(sub)
 
     def stats(self) -> dict[str, int]:
+        """Queue and cluster sizes (``workers``: what an embedded cluster was started
+        with, else the workers connected now)."""
+        engine = self.engine
+        connected = 0 if engine is None else engine.workers
+        expected = engine.expected_workers if engine is not None else None
         return {
-            "queued": len(self._queue),
+            "queued": sum(1 for v in self._live.values() if v.status == "queued"),
             "running": sum(1 for v in self._live.values() if v.status == "running"),
-            "workers": self.size,
-            "workers_alive": self.pool.alive() if self.pool else 0,
-            "workers_ready": self.pool.ready() if self.pool else 0,
+            "workers": connected if expected is None else expected,
+            "workers_alive": connected,
+            "workers_ready": connected,
         }
 
     # ------------------------------------------------------------------ internals
@@ -637,31 +422,49 @@ class JobManager:
         for sub in list(live.subscribers):
             sub._put(ev)
 
+    def _capacity(self) -> int:
+        """Tasks this manager keeps on the cluster: one per worker thread (the rest wait
+        here, in the order of the store, and can be cancelled without a round trip)."""
+        nthreads = self.engine.nthreads if self.engine is not None else 0
+        return max(nthreads, 1)
+
     def _dispatch(self) -> None:
-        if self.pool is None or self.closing:
+        if self.engine is None or self.closing:
             return
-        for w in self.pool.workers:
-            if not self._queue:
-                return
-            if w.job is not None or not w.process.is_alive():
-                continue
+        while self._queue and self._in_flight < self._capacity():
             job_id = self._queue.popleft()
             live = self._live[job_id]
             scenario_json = self.store.scenario_of(job_id)
-            if scenario_json is None or not self.pool.send(w, ("run", job_id, scenario_json)):
-                self._queue.appendleft(job_id)
+            if scenario_json is None:
                 continue
-            w.job = job_id
-            live.status = "running"
-            live.worker = w.index
-            live.started = time.monotonic()
-            self.store.mark_running(job_id)
-            self._emit(live, "running", {"worker": w.index})
+            self.engine.submit(
+                job_id,
+                scenario_json,
+                {},
+                on_event=lambda msg, j=job_id: self._post(self._on_event, j, msg),
+                on_done=lambda out, j=job_id: self._post(self._on_done, j, out),
+            )
+            live.dispatched = True
+            self._in_flight += 1
 
-    def _send_cancel(self, live: _Live) -> None:
+    def _post(self, fn, *args) -> None:
+        """From the engine's threads onto the loop."""
+        loop = self.loop
+        if loop is None or loop.is_closed():
+            return
+        with contextlib.suppress(RuntimeError):  # loop closed at shutdown
+            loop.call_soon_threadsafe(self._guarded, fn, *args)
+
+    def _guarded(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception:  # never let one event kill the loop's callback
+            log.exception("while handling a planner event")
+
+    def _cancel_task(self, live: _Live) -> None:
         live.cancel_sent = time.monotonic()
-        if self.pool is not None and live.worker is not None:
-            self.pool.send(self.pool.workers[live.worker], ("cancel", live.id))
+        if self.engine is not None:
+            self.engine.cancel(live.id)
 
     def _finish(
         self,
@@ -683,110 +486,107 @@ class JobManager:
         self._emit(live, "done", data)
         live.finished.set()
         del self._live[live.id]
-
-    def _worker_for(self, index: int, generation: int):
-        if self.pool is None:
-            return None
-        w = self.pool.workers[index]
-        return w if w.generation == generation else None
-
-    def _on_message(self, index: int, generation: int, msg: tuple) -> None:
-        try:
-            self._handle(index, generation, msg)
-        except Exception:  # never let a bad message kill the loop's callback
-            log.exception("while handling planner worker message %r", msg[:2])
-
-    def _handle(self, index: int, generation: int, msg: tuple) -> None:
-        w = self._worker_for(index, generation)
-        if w is None:
-            return
-        kind = msg[0]
-        if kind == "ready":
-            w.ready = True
-            w.pid = msg[1]
+        if live.dispatched:
+            live.dispatched = False
+            self._in_flight -= 1
             self._dispatch()
-            return
-        if kind == "died":
-            self._worker_died(w, msg[1])
-            return
-        job_id = msg[1]
-        live = self._live.get(job_id)
-        if live is None or w.job != job_id:
-            return
-        if kind == "progress":
-            _, _, progress, edges, labels = msg
-            live.progress = progress
-            view = self._progress_view(live)
-            if edges:
-                keep = live.replay_edges + len(edges) <= REPLAY_EDGES
-                if keep:
-                    live.replay_edges += len(edges)
-                self._emit(live, "tree", {"edges": edges, "labels": labels}, replay=keep)
-            self._emit(live, "progress", view)
-            if progress.get("best_cost") != live.best_cost:
-                live.best_cost = progress.get("best_cost")
-                self._emit(
-                    live,
-                    "best",
-                    {
-                        "best_cost": live.best_cost,
-                        "best_switch_overs": progress.get("best_switch_overs"),
-                        "elapsed": progress.get("elapsed"),
-                    },
-                    replay=True,
-                )
-            now = time.monotonic()
-            if now - live.last_db_write >= DB_PROGRESS_INTERVAL:
-                live.last_db_write = now
-                self.store.set_progress(job_id, view)
-            return
-        w.job = None
-        if kind == "done":
-            _, _, plan_json, cancelled = msg
-            plan = json.loads(plan_json)
-            summary = plan_summary(plan)
-            if cancelled and live.cancel_requested:
-                self._finish(live, "cancelled", error=None, plan_json=plan_json, summary=summary)
-            elif cancelled:
-                self._finish(
-                    live,
-                    "failed",
-                    error=live.kill_reason or "stopped by the server",
-                    plan_json=plan_json,
-                    summary=summary,
-                )
-            else:
-                self._finish(live, "done", error=None, plan_json=plan_json, summary=summary)
-        elif kind == "failed":
-            self._finish(live, "failed", error=str(msg[2]))
-        self._dispatch()
 
-    def _worker_died(self, w, exitcode) -> None:
-        assert self.pool is not None
-        job_id, w.job = w.job, None
-        live = self._live.get(job_id) if job_id else None
-        if self.pool.stopping or self.closing:
+    def _on_event(self, job_id: str, msg: dict[str, Any]) -> None:
+        live = self._live.get(job_id)
+        if live is None or not live.dispatched:
             return
-        if live is not None:
-            if live.cancel_requested:
-                self._finish(live, "cancelled", error=None)
-            else:
-                reason = live.kill_reason or f"the planner process died (exit code {exitcode})"
-                self._finish(live, "failed", error=reason)
-        log.warning("planner worker %d exited (%s); starting a new one", w.index, exitcode)
-        self.pool.respawn(w.index)
+        if msg["kind"] == "start":
+            self._on_start(live, msg)
+        elif msg["kind"] == "progress" and live.status == "running":
+            self._on_progress(live, msg)
+
+    def _on_start(self, live: _Live, msg: dict[str, Any]) -> None:
+        live.attempts += 1
+        live.worker = msg.get("worker")
+        live.started = time.monotonic()
+        if live.attempts == 1:
+            live.status = "running"
+            self.store.mark_running(live.id)
+        else:
+            # Its worker died and Dask runs it again: the tree starts over.
+            log.warning("job %s: attempt %d on %s", live.id, live.attempts, live.worker)
+            live.replay.clear()
+            live.replay_edges = 0
+            live.best_cost = None
+            live.progress = {}
+        self._emit(live, "running", {"worker": live.worker, "attempt": live.attempts})
+
+    def _on_progress(self, live: _Live, msg: dict[str, Any]) -> None:
+        progress = msg["progress"]
+        live.progress = progress
+        view = self._progress_view(live)
+        edges, labels = decode_tree(msg)
+        if len(edges):
+            keep = live.replay_edges + len(edges) <= REPLAY_EDGES
+            if keep:
+                live.replay_edges += len(edges)
+            tree = {
+                "edges": edges.astype(float).round(6).tolist(),
+                "labels": labels.tolist(),
+            }
+            self._emit(live, "tree", tree, replay=keep)
+        self._emit(live, "progress", view)
+        if progress.get("best_cost") != live.best_cost:
+            live.best_cost = progress.get("best_cost")
+            self._emit(
+                live,
+                "best",
+                {
+                    "best_cost": live.best_cost,
+                    "best_switch_overs": progress.get("best_switch_overs"),
+                    "elapsed": progress.get("elapsed"),
+                },
+                replay=True,
+            )
+        now = time.monotonic()
+        if now - live.last_db_write >= DB_PROGRESS_INTERVAL:
+            live.last_db_write = now
+            self.store.set_progress(live.id, view)
+
+    def _on_done(self, job_id: str, outcome: Outcome) -> None:
+        live = self._live.get(job_id)
+        if live is None or not live.dispatched:
+            return
+        if outcome.status == "failed":
+            self._finish(live, "failed", error=live.kill_reason or outcome.error)
+            return
+        if outcome.status == "cancelled" or outcome.result is None:
+            status = "cancelled" if live.cancel_requested else "failed"
+            self._finish(live, status, error=None if live.cancel_requested else "task lost")
+            return
+        plan_json = outcome.result["plan"]
+        summary = plan_summary(json.loads(plan_json))
+        if outcome.result["cancelled"] and live.cancel_requested:
+            status, error = "cancelled", None
+        elif outcome.result["cancelled"]:
+            status, error = "failed", live.kill_reason or "stopped by the server"
+        else:
+            status, error = "done", None
+        self._finish(live, status, error=error, plan_json=plan_json, summary=summary)
 
     async def _watch(self) -> None:
-        """Enforce time budgets: cancel a plan that overruns, kill a worker that ignores it."""
+        """Follow the cluster's size; enforce time budgets: cancel a plan that overruns,
+        give up on one that ignores it."""
+        last_refresh = 0.0
         while True:
             await asyncio.sleep(0.5)
             try:
+                now = time.monotonic()
+                if self.engine is not None and now - last_refresh >= REFRESH_INTERVAL:
+                    last_refresh = now
+                    await asyncio.to_thread(self.engine.refresh)
+                    self._dispatch()
                 self._watch_once()
             except Exception:
                 log.exception("watchdog")
 
     def _watch_once(self) -> None:
-        if self.pool is None:
+        if self.engine is None:
             return
         now = time.monotonic()
         for live in list(self._live.values()):
@@ -797,12 +597,11 @@ class JobManager:
                 live.kill_reason = (
                     f"the plan overran its time budget ({live.time_limit:g} s) and was stopped"
                 )
-                self._send_cancel(live)
+                self._cancel_task(live)
             elif live.cancel_sent is not None and now - live.cancel_sent > self.cancel_grace:
-                if live.worker is not None:
-                    live.kill_reason = live.kill_reason or "the planner did not stop in time"
-                    self.pool.kill(self.pool.workers[live.worker])
-                    live.cancel_sent = now  # once
+                live.kill_reason = live.kill_reason or "the planner did not stop in time"
+                self.engine.abandon(live.id, live.worker)
+                self._finish(live, "failed", error=live.kill_reason)
 
 
 def prepare_jobs(
