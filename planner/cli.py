@@ -1,4 +1,4 @@
-"""The ``prepush`` command: check, plan, bench, verify, serve, scenario from-mesh."""
+"""The ``prepush`` command: check, plan, bench, verify, sweep, serve, scenario from-mesh."""
 
 from __future__ import annotations
 
@@ -152,6 +152,14 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    try:
+        from server.sweep import sweep_main
+    except ImportError as exc:  # the engine (Dask) is a server dependency
+        raise CliError(f"sweeps need the server's dependencies installed: {exc}") from None
+    return sweep_main(args)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     try:
         from server.main import serve
@@ -289,6 +297,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     add_replay_arguments(p)
     p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser(
+        "sweep",
+        help="plan a grid of overrides x goals x trials on Dask; a table and maps",
+        description="Plan every combination of the --grid values, the --goals and --trials "
+        "seeds on a Dask cluster (embedded, or --cluster); one row per plan in --out, "
+        "resumed from it when run again; heat maps with --plot.",
+    )
+    p.add_argument("scenario", help="scenario JSON file or built-in name")
+    p.add_argument(
+        "--grid",
+        action="append",
+        metavar="NAME=START:STOP:COUNT",
+        help="pusher_friction, finger_friction or grip_force; or NAME=V1,V2,... (repeatable)",
+    )
+    p.add_argument("--goals", metavar="FILE", help="JSON list of [x, z, theta], or one a line")
+    p.add_argument("--trials", type=int, default=1, help="seeds per point (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--time-limit", type=float, metavar="S", help="planning budget per plan")
+    p.add_argument("--max-switch-overs", type=int)
+    p.add_argument("--max-iterations", type=int, help="iteration budget per plan")
+    p.add_argument("--cluster", metavar="tcp://HOST:PORT", help="Dask scheduler to use")
+    p.add_argument("--workers", type=int, help="embedded cluster size (default: the cores)")
+    p.add_argument("--out", metavar="FILE.csv|.parquet", help="the table (resumed if present)")
+    p.add_argument("--plot", metavar="FILE.png", help="heat maps over two swept axes")
+    p.add_argument("--x", help="the maps' x axis (default: the first swept)")
+    p.add_argument("--y", help="the maps' y axis (default: the second swept)")
+    p.add_argument("--json", action="store_true", help="print the table and summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("serve", help="REST API and live 3D scene")
     p.add_argument("--host", default="127.0.0.1")

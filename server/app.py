@@ -31,6 +31,7 @@ from planner.mechanics.stable_push import StablePushModel
 from planner.mesh import MAX_MESH_BYTES, mesh_options, scenario_from_mesh
 from planner.plan import Plan
 from planner.scenario import ScenarioError, ScenarioSpec, builtin_names
+from server.batches import router as batches_router
 from server.jobs import JobStore
 from server.models import (
     FINAL_STATUSES,
@@ -807,6 +808,7 @@ def create_app(
     )
     app.add_middleware(HostAllowListMiddleware, hosts=hosts or allowed_hosts(host))
     app.include_router(_api_router())
+    app.include_router(batches_router)
     if scene_mod is not None:
         app.include_router(scene_mod.router)
     if (WEB_DIR / "index.html").exists():

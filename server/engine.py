@@ -253,7 +253,9 @@ class Engine:
                 threads_per_worker=1,
                 processes=True,
                 host="127.0.0.1",
-                dashboard_address=None,
+                # Dask's HTTP server (health, and the dashboard if bokeh is installed) on
+                # a free loopback port.
+                dashboard_address="127.0.0.1:0",
                 silence_logs=logging.ERROR,
                 env={"PREPUSH_WORKER_NICE": os.environ.get("PREPUSH_WORKER_NICE", "5")},
             )

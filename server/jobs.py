@@ -355,7 +355,8 @@ class JobStore:
     def get_batch(self, batch_id: str) -> dict[str, Any] | None:
         with self._lock:
             row = self._db.execute(
-                "SELECT id, scenario_name, created_at, size FROM batches WHERE id=?", (batch_id,)
+                "SELECT id, scenario_name, created_at, size, request FROM batches WHERE id=?",
+                (batch_id,),
             ).fetchone()
             if row is None:
                 return None
@@ -363,7 +364,25 @@ class JobStore:
                 f"SELECT {_JOB_COLUMNS} FROM jobs WHERE batch_id=? ORDER BY batch_index",
                 (batch_id,),
             ).fetchall()
-        return {**dict(row), "items": [_job(r) for r in items]}
+        out = dict(row)
+        out["request"] = json.loads(out["request"])
+        return {**out, "items": [_job(r) for r in items]}
+
+    def list_batches(self, limit: int = 20) -> list[dict[str, Any]]:
+        """The most recent batches first, with their items' counts by status."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT b.id, b.scenario_name, b.created_at, b.size, "
+                "SUM(j.status IN ('done', 'failed', 'cancelled', 'interrupted')) AS finished, "
+                "SUM(j.status = 'done' AND json_extract(j.summary, '$.found')) AS found "
+                "FROM batches b LEFT JOIN jobs j ON j.batch_id = b.id "
+                "GROUP BY b.id ORDER BY b.created_at DESC LIMIT ?",
+                (limit,),
+            ).fetchall()
+        return [
+            {**dict(r), "finished": int(r["finished"] or 0), "found": int(r["found"] or 0)}
+            for r in rows
+        ]
 
     # ------------------------------------------------------------------ retention
 

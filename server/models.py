@@ -315,8 +315,10 @@ class Grid(_Body):
 
 
 class BatchRequest(Overrides):
-    """Many plans of one scenario. The top-level overrides apply to every item; give exactly
-    one of ``items`` (overrides per plan), ``goals`` (one plan per goal) or ``grid``."""
+    """Many plans of one scenario. The top-level overrides apply to every item; give
+    ``items`` (overrides per plan), or ``goals`` (one plan per goal) and/or a ``grid``
+    (a sweep: every goal at every grid point); ``trials`` repeats each with seeds
+    ``seed``, ``seed + 1``, ... (``prepush sweep`` runs the same items)."""
 
     model_config = ConfigDict(
         json_schema_extra={
@@ -334,24 +336,38 @@ class BatchRequest(Overrides):
     items: list[Overrides] | None = Field(None, min_length=1, max_length=HARD_MAX_BATCH)
     goals: list[Pose] | None = Field(None, min_length=1, max_length=HARD_MAX_BATCH)
     grid: Grid | None = None
+    trials: int = Field(
+        1, ge=1, le=HARD_MAX_BATCH, description="Plans per item, seeds seed, seed + 1, ..."
+    )
 
     @model_validator(mode="after")
     def _one_kind(self) -> BatchRequest:
-        given = [k for k in ("items", "goals", "grid") if getattr(self, k) is not None]
-        if len(given) != 1:
-            raise ValueError(
-                "give exactly one of 'items', 'goals' or 'grid'"
-                + (f" (got {', '.join(given)})" if given else "")
-            )
+        if self.items is not None and (self.goals is not None or self.grid is not None):
+            raise ValueError("give 'items', or 'goals' and/or 'grid', not both kinds")
+        if self.items is None and self.goals is None and self.grid is None:
+            raise ValueError("give one of 'items', 'goals' or 'grid'")
         return self
 
     def size(self) -> int:
         if self.items is not None:
-            return len(self.items)
-        if self.goals is not None:
-            return len(self.goals)
-        assert self.grid is not None
-        return self.grid.size()
+            return len(self.items) * self.trials
+        return self.sweep().size()
+
+    def sweep(self):
+        """The sweep of ``goals`` x ``grid`` x ``trials`` (see :mod:`server.sweep`)."""
+        from server.sweep import Sweep
+
+        common = self.common_changes()
+        grid = {}
+        if self.grid is not None:
+            grid = {k: v for k in Grid.model_fields if (v := getattr(self.grid, k)) is not None}
+        return Sweep(
+            grid=grid,
+            goals=[list(g) for g in self.goals] if self.goals is not None else None,
+            trials=self.trials,
+            seed=int(common.get("seed", 0)),
+            common=common,
+        )
 
     def common_changes(self) -> dict[str, Any]:
         """The overrides given at the top level (for every item)."""
@@ -359,15 +375,18 @@ class BatchRequest(Overrides):
 
     def item_changes(self) -> list[dict[str, Any]]:
         """Per item, the overrides (common ones first, the item's on top)."""
+        if self.items is None:
+            return self.sweep().items()
         common = self.common_changes()
-        if self.items is not None:
-            specific = [o.changes() for o in self.items]
-        elif self.goals is not None:
-            specific = [{"goal": g} for g in self.goals]
-        else:
-            assert self.grid is not None
-            specific = self.grid.items()
-        return [{**common, **s} for s in specific]
+        base = int(common.get("seed", 0))
+        out = []
+        for o in self.items:
+            for t in range(self.trials):
+                item = {**common, **o.changes()}
+                if self.trials > 1:
+                    item["seed"] = base + t
+                out.append(item)
+        return out
 
 
 class BatchSubmitted(BaseModel):
