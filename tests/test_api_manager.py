@@ -33,7 +33,7 @@ def test_manager_submit_subscribe_cancel(tmp_path):
         await jobs.start()
         try:
             scenario = parse_scenario(UNREACHABLE_SCENARIO)
-            job_id = jobs.submit(scenario, {"goal": UNREACHABLE_GOAL, "time_limit": 0.5})
+            job_id = jobs.submit(scenario, {"goal": UNREACHABLE_GOAL, "time_limit": 1.0})
             events = [ev async for ev in jobs.subscribe(job_id)]
             assert events[0]["event"] == "status"
             assert events[-1]["event"] == "done"
