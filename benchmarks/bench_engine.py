@@ -1,11 +1,13 @@
 """Per-job overhead of the job manager, and the live scene's re-plan latency.
 
-    .venv/bin/python benchmarks/bench_engine.py [--jobs 40] [--replans 20] [--json FILE]
+    .venv/bin/python benchmarks/bench_engine.py [--jobs 40] [--cancels 10] [--replans 20]
 
 - **Per-job overhead**: one :class:`server.workers.JobManager` with one worker runs
   ``--jobs`` trivial plans (a 1 mm slide of the quick built-in, a few ms of planning) one
   after the other; for each it times submit -> running event -> done event and subtracts
   the plan's own ``planning_time_s``. The remainder is what the engine costs per job.
+- **Cancel**: ``--cancels`` times, a running plan is cancelled; the time from ``cancel``
+  until its job has finished as cancelled (the task stopped and its partial plan came back).
 - **Scene re-plan**: the scene's default scenario re-planned ``--replans`` times, stopping
   at the first plan as the scene does, timed from submit to the finished plan: through
   the scene's own process (``server.scene_worker.PlanWorker``) and, alternately, as one
@@ -85,6 +87,42 @@ async def job_overhead(jobs: int) -> dict[str, dict[str, float]]:
     }
 
 
+UNREACHABLE_GOAL = [0.02, 0.0, 0.0]
+
+
+async def cancel_latency(cancels: int) -> dict[str, dict[str, float]]:
+    """A running plan (a goal the bottom pusher alone cannot reach, 30 s budget) is
+    cancelled; the time from ``cancel`` to its job finishing as cancelled."""
+    from server.jobs import JobStore
+    from server.workers import JobManager
+
+    spec = load_scenario(QUICK).spec.model_dump(mode="json")
+    spec["pushers"] = [p for p in spec["pushers"] if p["name"] == "bottom"]
+    from planner.scenario import parse_scenario
+
+    scenario = parse_scenario(json.dumps(spec))
+    with tempfile.TemporaryDirectory() as tmp:
+        store = JobStore(Path(tmp) / "bench.db")
+        manager = JobManager(store, workers=1)
+        await manager.start()
+        try:
+            times = []
+            for _ in range(cancels):
+                job_id = manager.submit(scenario, {"goal": UNREACHABLE_GOAL, "time_limit": 30.0})
+                while manager.get(job_id, with_plan=False)["status"] != "running":
+                    await asyncio.sleep(0.01)
+                await asyncio.sleep(0.3)
+                t0 = time.perf_counter()
+                manager.cancel(job_id)
+                assert await manager.wait(job_id, timeout=30)
+                times.append(time.perf_counter() - t0)
+                assert manager.get(job_id, with_plan=False)["status"] == "cancelled"
+        finally:
+            await manager.stop()
+            store.close()
+    return {"cancel_to_stopped": _stats(times)}
+
+
 def scene_replan(replans: int) -> dict:
     """The scene's re-plan through its own process (``PlanWorker``) and the same plan as
     a task on the Dask engine (one worker), alternately, so both see the same load."""
@@ -154,15 +192,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=40)
     ap.add_argument("--replans", type=int, default=20)
+    ap.add_argument("--cancels", type=int, default=10)
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
     out = {
         "load": os.getloadavg(),
         "jobs": asyncio.run(job_overhead(args.jobs)),
+        "cancel": asyncio.run(cancel_latency(args.cancels)),
         "scene": scene_replan(args.replans),
     }
     print(f"load average {out['load'][0]:.2f}")
-    parts = [("job", out["jobs"], ("submit_to_running", "submit_to_done", "overhead"))]
+    parts = [
+        ("job", out["jobs"], ("submit_to_running", "submit_to_done", "overhead")),
+        ("job", out["cancel"], ("cancel_to_stopped",)),
+    ]
     for kind, part in out["scene"].items():
         parts.append((f"scene re-plan via {kind}", part, ("replan", "planning", "overhead")))
     for what, part, names in parts:
