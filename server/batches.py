@@ -19,7 +19,7 @@ from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, JSONResponse, Response
 
 from server import sweep
-from server.models import InputError
+from server.models import ErrorResponse, InputError
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 _BATCH_ID = Annotated[str, PathParam(min_length=1, max_length=64, description="Batch id.")]
@@ -28,7 +28,12 @@ _AXIS = Annotated[
     Query(description="An axis of the sweep (default: the first / second swept)."),
 ]
 
-router = APIRouter()
+router = APIRouter(
+    responses={
+        404: {"model": ErrorResponse, "description": "No such batch."},
+        422: {"model": ErrorResponse, "description": "Invalid input: the fields and reasons."},
+    }
+)
 
 _PNG_CACHE: collections.OrderedDict[tuple, bytes] = collections.OrderedDict()
 _PNG_LOCK = threading.Lock()

@@ -343,9 +343,9 @@ class BatchRequest(Overrides):
     @model_validator(mode="after")
     def _one_kind(self) -> BatchRequest:
         if self.items is not None and (self.goals is not None or self.grid is not None):
-            raise ValueError("give 'items', or 'goals' and/or 'grid', not both kinds")
+            raise ValueError("give exactly one kind: 'items', or 'goals' and/or 'grid'")
         if self.items is None and self.goals is None and self.grid is None:
-            raise ValueError("give one of 'items', 'goals' or 'grid'")
+            raise ValueError("give exactly one kind: 'items', or 'goals' and/or 'grid'")
         return self
 
     def size(self) -> int:

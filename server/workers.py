@@ -194,7 +194,11 @@ class JobManager:
                 self._live[job_id] = _Live(job_id, job["time_limit"])
                 self._queue.append(job_id)
         if self.engine is None:
-            self.engine = await asyncio.to_thread(Engine.start, self.cluster, workers=self.size)
+            try:
+                self.engine = await asyncio.to_thread(Engine.start, self.cluster, workers=self.size)
+            except OSError as exc:
+                where = f"the Dask scheduler at {self.cluster}" if self.cluster else "Dask"
+                raise RuntimeError(f"cannot plan on {where}: {exc}") from exc
         self._dispatch()
         self._watchdog = asyncio.create_task(self._watch(), name="prepush-watchdog")
 

@@ -324,6 +324,17 @@ def wait_for_job(client: httpx.Client, job_id: str, statuses=FINAL, timeout: flo
         time.sleep(0.05)
 
 
+def wait_for_batch(client: httpx.Client, batch_id: str, timeout: float = 240.0) -> dict:
+    """Poll GET /api/batches/{id} until every item has finished; returns the batch."""
+    deadline = time.monotonic() + timeout
+    while True:
+        batch = client.get(f"/api/batches/{batch_id}").raise_for_status().json()
+        if batch["summary"]["all_finished"]:
+            return batch
+        assert time.monotonic() < deadline, batch["summary"]
+        time.sleep(0.1)
+
+
 def read_events(client: httpx.Client, path: str, timeout: float = 60.0) -> list[tuple[str, dict]]:
     """Read a server-sent event stream to its end: [(event, data), ...]."""
     import json

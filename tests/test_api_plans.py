@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from conftest import FINAL, QUICK, UNREACHABLE, read_events, wait_for_job
+from conftest import FINAL, QUICK, UNREACHABLE, read_events, wait_for_batch, wait_for_job
 
 from planner.plan import Plan
 
@@ -114,7 +114,7 @@ def test_batch_grid(api):
     assert r.status_code == 202, r.text
     sub = r.json()
     assert sub["size"] == 4 and len(sub["jobs"]) == 4
-    batch = _wait_batch(api, sub["id"])
+    batch = wait_for_batch(api, sub["id"])
     assert batch["summary"]["total"] == 4
     assert batch["summary"]["all_finished"] is True
     assert sum(batch["summary"]["by_status"].values()) == 4
@@ -139,7 +139,7 @@ def test_batch_goals_and_items_and_cancel(api):
     goals = [[0.01, 0, 0], [0.015, 0, 0], [0.02, 0, 0]]
     r = api.post("/api/batches", json={"scenario": QUICK, "goals": goals, "time_limit": 5.0})
     assert r.status_code == 202, r.text
-    batch = _wait_batch(api, r.json()["id"])
+    batch = wait_for_batch(api, r.json()["id"])
     assert [i["overrides"]["goal"] for i in batch["items"]] == goals
     # Batch items share one scenario: the second one plans towards a goal out of reach.
     items = [{"seed": 1}, {"seed": 2, "goal": UNREACHABLE["goal"], "time_limit": 30.0}]
@@ -150,18 +150,6 @@ def test_batch_goals_and_items_and_cancel(api):
     wait_for_job(api, second, statuses={"running"} | FINAL)
     r = api.delete(f"/api/batches/{batch_id}")
     assert r.status_code == 200
-    batch = _wait_batch(api, batch_id)
+    batch = wait_for_batch(api, batch_id)
     assert batch["items"][1]["status"] == "cancelled"
     assert batch["items"][0]["overrides"] == {"seed": 1}
-
-
-def _wait_batch(api, batch_id: str, timeout: float = 60.0) -> dict:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while True:
-        batch = api.get(f"/api/batches/{batch_id}").raise_for_status().json()
-        if batch["summary"]["all_finished"]:
-            return batch
-        assert time.monotonic() < deadline, batch["summary"]
-        time.sleep(0.1)

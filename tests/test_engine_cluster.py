@@ -19,7 +19,15 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import FINAL, LOOPBACK, QUICK, UNREACHABLE, free_port, wait_for_job
+from conftest import (
+    FINAL,
+    LOOPBACK,
+    QUICK,
+    UNREACHABLE,
+    free_port,
+    wait_for_batch,
+    wait_for_job,
+)
 
 BIN = Path(sys.executable).parent
 SWEEP = {
@@ -118,16 +126,6 @@ def _batch(api: httpx.Client, body: dict) -> dict:
     return r.json()
 
 
-def _wait_batch(api: httpx.Client, batch_id: str, timeout: float = 240.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while True:
-        batch = api.get(f"/api/batches/{batch_id}").raise_for_status().json()
-        if batch["summary"]["all_finished"]:
-            return batch
-        assert time.monotonic() < deadline, batch["summary"]
-        time.sleep(0.25)
-
-
 def _without_timing(row: dict) -> dict:
     return {k: v for k, v in row.items() if k not in TIMING}
 
@@ -149,7 +147,7 @@ def test_external_cluster_batch_equals_embedded_sweep(cluster, server_factory, t
     assert health["workers"] == 2, health
     batch = _batch(api, SWEEP)
     assert batch["size"] == 100
-    done = _wait_batch(api, batch["id"])
+    done = wait_for_batch(api, batch["id"])
     assert done["summary"]["by_status"] == {"done": 100}, done["summary"]
 
     goals = tmp_path / "goals.json"
@@ -196,7 +194,7 @@ def test_killed_worker_mid_batch_loses_nothing(cluster, server_factory, tmp_path
     victim = cluster.workers[0]
     victim.kill()
     victim.wait(10)
-    done = _wait_batch(api, batch["id"])
+    done = wait_for_batch(api, batch["id"])
     assert done["summary"]["by_status"] == {"done": 12}, done["items"]
     with sqlite3.connect(server.db) as con:
         rows = con.execute(
@@ -230,7 +228,7 @@ def test_restarted_server_resumes_queued_work(cluster, server_factory, tmp_path)
 
     second = server_factory(db, extra_args=["--cluster", cluster.address])
     api = second.client()
-    done = _wait_batch(api, batch["id"])
+    done = wait_for_batch(api, batch["id"])
     by_id = {item["job_id"]: item for item in done["items"]}
     assert len(by_id) == 8
     assert all(by_id[j]["status"] == "done" for j in queued)
