@@ -24,6 +24,7 @@ import concurrent.futures
 import contextlib
 import logging
 import os
+import secrets
 import threading
 import time
 import traceback
@@ -226,6 +227,8 @@ class Engine:
         self.address = client.scheduler.address
         self.expected_workers = expected_workers
         self._tasks: dict[str, _Task] = {}
+        self._cancelled: set[str] = set()
+        """Jobs whose cancel Event was set (cleared when their task ends)."""
         self._lock = threading.Lock()
         self._control = concurrent.futures.ThreadPoolExecutor(1, "prepush-engine-control")
         self.workers = 0
@@ -303,7 +306,8 @@ class Engine:
                 job,
                 scenario_json,
                 options,
-                key=f"plan-{job}",
+                # unique per submission: a job queued again after a restart is a new task
+                key=f"plan-{job}-{secrets.token_hex(4)}",
                 priority=priority,
                 pure=False,
             )
@@ -313,8 +317,11 @@ class Engine:
             outcome = _outcome(fut)
             with self._lock:
                 task = self._tasks.pop(job, None)
+                was_cancelled = job in self._cancelled
+                self._cancelled.discard(job)
+            if was_cancelled:
+                self._later(self._clear_event, job)
             if task is not None:
-                self._control.submit(self._clear_event, job)
                 task.on_done(outcome)
 
         future.add_done_callback(done)
@@ -324,20 +331,26 @@ class Engine:
         it is also dropped from the scheduler, and ``on_done`` is not called."""
         with self._lock:
             task = self._tasks.get(job) if started else self._tasks.pop(job, None)
-        if task is None or self.closed:
-            return
-        self._control.submit(self._set_event, job)
+            if task is None or self.closed:
+                return
+            self._cancelled.add(job)
+        self._later(self._set_event, job)
         if not started:
-            self._control.submit(task.future.cancel)
+            self._later(task.future.cancel)
 
     def abandon(self, job: str, worker: str | None) -> None:
         """Give up on a task that ignores its cancel: drop it, restart its worker."""
         with self._lock:
             task = self._tasks.pop(job, None)
         if task is not None:
-            self._control.submit(task.future.cancel)
+            self._later(task.future.cancel)
         if worker:
-            self._control.submit(self._restart, worker)
+            self._later(self._restart, worker)
+
+    def _later(self, fn, *args) -> None:
+        """Run a blocking control call (an RPC) on the engine's control thread."""
+        with contextlib.suppress(RuntimeError):  # closed
+            self._control.submit(fn, *args)
 
     def _set_event(self, job: str) -> None:
         import distributed
