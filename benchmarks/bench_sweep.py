@@ -8,7 +8,9 @@ Each configuration plans the same ``--plans`` quick plans (a 5 mm slide of the
 high-friction square over a grid of pusher frictions, fixed seeds, an iteration budget),
 ``--rounds`` times, alternating configurations; the figure is plans / wall time from
 the first submit to the last result (cluster start-up excluded), and the median planning
-time per plan beside it (how much the machine let the planner run).
+time per plan beside it (how much the machine let the planner run). The embedded workers
+run at niceness ``PREPUSH_WORKER_NICE``, 0 here unless set (``prepush serve`` uses 5), so
+that both kinds of cluster compete for the CPU alike.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ def run_once(engine: Engine, sweep: Sweep) -> tuple[float, float]:
 
 
 def main() -> int:
+    os.environ.setdefault("PREPUSH_WORKER_NICE", "0")
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plans", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=2)
