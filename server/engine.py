@@ -56,6 +56,14 @@ def cancel_event_name(job: str) -> str:
     return f"prepush-cancel-{job}"
 
 
+def job_error_message(exc: BaseException) -> str:
+    """What a failed job's ``error`` tells its user: the exception's message, never a
+    traceback (file paths of the server; the log has it)."""
+    text = str(exc).strip() or "no message"
+    text = text if len(text) <= 1000 else text[:1000] + "…"
+    return f"the planner failed: {type(exc).__name__}: {text}"
+
+
 def finite(x: Any) -> float | None:
     """JSON-safe float: None for None, inf and NaN."""
     if x is None:
@@ -430,5 +438,7 @@ def _describe(exc: BaseException | None, fut) -> str:
     tb = None
     with contextlib.suppress(Exception):
         tb = fut.traceback()
-    text = "".join(traceback.format_exception(type(exc), exc, tb, limit=8))
-    return text.strip() or repr(exc)
+    log.warning(
+        "plan task failed:\n%s", "".join(traceback.format_exception(type(exc), exc, tb, limit=8))
+    )
+    return job_error_message(exc)

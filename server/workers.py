@@ -24,7 +24,16 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from server.engine import Engine, Outcome, decode_tree, finite, usable_cores
+from server.engine import (
+    Engine,
+    Outcome,
+    decode_tree,
+    finite,
+    job_error_message,
+    usable_cores,
+)
+
+__all__ = ["JobManager", "QueueFullError", "job_error_message", "plan_summary", "prepare_jobs"]
 from server.jobs import INTERRUPTED_MESSAGE, JobStore
 
 log = logging.getLogger("uvicorn.error")
@@ -44,14 +53,6 @@ def default_workers() -> int:
     if env:
         return max(1, int(env))
     return usable_cores()
-
-
-def job_error_message(exc: BaseException) -> str:
-    """What a failed job's ``error`` tells its user: the exception's message, never a
-    traceback (file paths of the server; the log has it)."""
-    text = str(exc).strip() or "no message"
-    text = text if len(text) <= 1000 else text[:1000] + "…"
-    return f"the planner failed: {type(exc).__name__}: {text}"
 
 
 # ---------------------------------------------------------------------------- live state
