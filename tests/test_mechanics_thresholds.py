@@ -195,8 +195,8 @@ def test_lowering_on_the_bottom_pusher_depends_on_gravity():
 
 def test_square_prism_side_push_high_but_not_low_friction():
     q, dq = np.zeros(3), np.array([1e-3, 0.0, 0.0])
-    # 2 mu_f F = 2 * 0.5 * 8.5 N in the assets, h = 0.1 s: needs 0.233 > 0.2.
-    needed = 0.202 * 9.81 / (8.5 + 0.202 * 1e-3 / 0.1**2)
+    # 2 mu_f F = 2 * 0.5 * 9.6 N in the assets, h = 0.1 s: needs 0.206 > 0.2.
+    needed = 0.202 * 9.81 / (9.6 + 0.202 * 1e-3 / 0.1**2)
     assert 0.2 < needed < 0.6 * 0.85
     high = StablePushModel(load_scenario("square-prism-offset-high-friction"))
     low = StablePushModel(load_scenario("square-prism-offset-low-friction"))

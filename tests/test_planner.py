@@ -77,7 +77,7 @@ def test_low_friction_offset_needs_the_bottom_pusher():
     s = load_scenario("square-prism-offset-low-friction")
     model = StablePushModel(s, margin=s.spec.planner.margin)
     # The straight horizontal push is not stable with any pusher (0.2 friction is too low
-    # to carry the weight: it needs m g / (2 mu_f F) = 1.98 / 8.5 = 0.233).
+    # to carry the weight: it needs m g / (2 mu_f F) = 1.98 / 9.6 = 0.206).
     straight = np.array([1e-3, 0.0, 0.0])
     assert not model.feasible_pushers(s.start, straight).any()
     for seed in SEEDS:
@@ -205,16 +205,16 @@ def test_goal_off_the_object_is_refused_up_front():
 
 def test_goal_the_grasp_cannot_hold_is_refused_with_how_much():
     """Finger 25 mm from the COM of the 0.202 kg prism: gravity's torque 0.0495 N m; the
-    9 mm patch at 2 x 8.5 N, mu 0.5 resists at most (2/3) 0.5 (17) 0.009 = 0.051 N m in
+    8 mm patch at 2 x 9.6 N, mu 0.5 resists at most (2/3) 0.5 (19.2) 0.008 = 0.0512 N m in
     pure rotation, and less while it carries the 1.98 N weight too: with the 15% margin
-    (0.85 x 0.051 = 0.0434 N m < 0.0495) it is refused, naming the goal."""
+    (0.85 x 0.0512 = 0.0435 N m < 0.0495) it is refused, naming the goal."""
     s = load_scenario("square-prism-offset-high-friction")
     with pytest.raises(ScenarioError) as exc:
         s.with_changes(goal=[0.025, 0.0, 0.0])
     (field, reason), *_ = exc.value.errors
     assert field == "goal" and "cannot hold" in reason
     assert "hold margin -" in reason or "hold margin 0.0" in reason
-    assert "0.0495 N m" in reason and "0.051 N m" in reason
+    assert "0.0495 N m" in reason and "0.0512 N m" in reason
     run = run_prepush("plan", "square-prism-offset-high-friction", "--goal", "0.025", "0", "0")
     assert run.returncode == 2
     assert "goal: the grasp alone cannot hold" in run.stderr and "Traceback" not in run.stderr
@@ -224,16 +224,16 @@ def test_goal_the_grasp_cannot_hold_is_refused_with_how_much():
 
 def test_start_or_goal_too_near_the_edge_is_refused_with_how_much():
     s = load_scenario("square-prism-offset-high-friction")
-    # The 9 mm patch at z = 2.9 mm is 12.5 - 2.9 - 9 = 0.6 mm from the top edge.
+    # The 8 mm patch at z = 3.9 mm is 12.5 - 3.9 - 8 = 0.6 mm from the top edge.
     with pytest.raises(ScenarioError) as exc:
-        s.with_changes(goal=[0.0, -0.0029, 0.0])
+        s.with_changes(goal=[0.0, -0.0039, 0.0])
     (field, reason), *_ = exc.value.errors
     assert field == "goal" and "0.60 mm" in reason and "1.00 mm" in reason
     with pytest.raises(ScenarioError) as exc:
-        s.with_changes(start=[0.0, 0.0029, 0.0], goal=[0.0, 0.0029, 0.0])
+        s.with_changes(start=[0.0, 0.0039, 0.0], goal=[0.0, 0.0039, 0.0])
     assert {f for f, _ in exc.value.errors} == {"start", "goal"}
     # A smaller clearance setting accepts it.
-    s.with_changes(goal=[0.0, -0.0029, 0.0], planner={"grasp_clearance": 5e-4})
+    s.with_changes(goal=[0.0, -0.0039, 0.0], planner={"grasp_clearance": 5e-4})
 
 
 def test_clearance_is_kept_along_the_plan():
@@ -300,9 +300,9 @@ def test_plan_file_round_trip_and_recheck(tmp_path, first_plans):
 
 def test_margin_setting_is_stricter():
     s = load_scenario("square-prism-offset-low-friction")
-    # A push sinking 1 in 20: it needs 1.982 sqrt(1 + k^2) <= 8.5 (k + mu), k = 0.05:
-    # stable with mu = 0.2 (k >= 0.033), not with 0.85 x 0.2 = 0.17 (k >= 0.064).
-    q, dq = s.start, np.array([1e-3, -5e-5, 0.0])
+    # A push sinking 3 in 100: it needs 1.982 sqrt(1 + k^2) <= 9.6 (k + mu), k = 0.03:
+    # stable with mu = 0.2 (k >= 0.007), not with 0.85 x 0.2 = 0.17 (k >= 0.036).
+    q, dq = s.start, np.array([1e-3, -3e-5, 0.0])
     loose = StablePushModel(s, margin=0.0).feasible_pushers(q, dq)[0]
     strict = StablePushModel(s, margin=0.15).feasible_pushers(q, dq)[0]
     assert loose.any() and not strict.any()

@@ -214,13 +214,13 @@ def square_weight() -> float:
 
 
 def test_pusher_friction_far_below_need_fails_by_slip(square):
-    weak = with_pushers(square, friction=0.1)  # the side push needs about 0.22
+    weak = with_pushers(square, friction=0.1)  # the side push needs about 0.21
     assert StablePushModel(weak).check(weak.start, [1e-3, 0, 0]).pushers[0].margin < 0
     r = replay_plan(straight_plan(weak, "left", (0.008, 0.0, 0.0), 8), NO_RELEASE)
     assert not r.passed and r.verdict == "failed"
     assert "slipped" in r.pushes[0].reason and "push 1 (left)" in r.reason
-    assert r.max_pusher_slip_m > 1e-3
-    assert r.final_error["position_m"] > 1e-3
+    assert r.max_pusher_slip_m > 5e-4  # ten times the slip tolerance
+    assert r.final_error["position_m"] > 5e-4
 
 
 def test_line_pusher_that_cannot_balance_the_torque_fails(square):

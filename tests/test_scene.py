@@ -55,7 +55,7 @@ def test_edits_replan_and_bad_input_is_refused(scene):
     first = wait_finished(scene, 0)
     assert first["found"] is True
 
-    # More friction and grip: the goal stays one the grasp alone holds (issue 9).
+    # (Values the grasp can still hold the goal with: 2 x 0.55 x 9 N on the 8 mm patch.)
     scene.post("edit", {"fingers": {"friction": 0.55}})
     scene.post("edit", {"fingers": {"grip_force": 9.0}})  # debounced into one re-plan
     st = wait_finished(scene, first["job"])
