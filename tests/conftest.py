@@ -301,6 +301,10 @@ def _bottom_pusher_only() -> dict:
     spec = load_scenario(QUICK).spec.model_dump(mode="json")
     spec["name"] = "square-prism-bottom-pusher-only"
     spec["pushers"] = [p for p in spec["pushers"] if p["name"] == "bottom"]
+    # The job machinery needs a tree that keeps growing: the paper's point model of the
+    # earlier 6 mm / 9 N patch (pivots on sticking points), without the hold demand.
+    spec["fingers"].update(model="points", radius=0.006, grip_force=9.0)
+    spec["planner"]["hold_margin"] = None
     return spec
 
 

@@ -109,7 +109,7 @@ def test_cancel_running_and_queued(api):
 
 
 def test_batch_grid(api):
-    grid = {"pusher_friction": [0.3, 0.6], "grip_force": [9.0, 12.0]}
+    grid = {"pusher_friction": [0.3, 0.6], "grip_force": [9.6, 12.0]}
     r = api.post("/api/batches", json={"scenario": QUICK, "grid": grid, "time_limit": 5.0})
     assert r.status_code == 202, r.text
     sub = r.json()
@@ -121,7 +121,7 @@ def test_batch_grid(api):
     combos = {
         (i["overrides"]["pusher_friction"], i["overrides"]["grip_force"]) for i in batch["items"]
     }
-    assert combos == {(0.3, 9.0), (0.3, 12.0), (0.6, 9.0), (0.6, 12.0)}
+    assert combos == {(0.3, 9.6), (0.3, 12.0), (0.6, 9.6), (0.6, 12.0)}
     assert [i["index"] for i in batch["items"]] == [0, 1, 2, 3]
     assert all(i["overrides"]["time_limit"] == 5.0 for i in batch["items"])
     for item in batch["items"]:
