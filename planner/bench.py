@@ -7,6 +7,7 @@ success; ``--verify`` also replays it in MuJoCo.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import resource
@@ -146,7 +147,7 @@ def run_bench(args: argparse.Namespace) -> int:
         return 2
     verify = None
     if args.verify:
-        verify = verify_trial
+        verify = functools.partial(verify_trial, pads=getattr(args, "pads", "scenario"))
     rows: list[Row] = []
     total = len(names) * args.trials * len(getattr(args, "steer", None) or [None])
     done = 0
@@ -190,15 +191,15 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0 if all(r.success_rate == 1.0 for r in rows) and replays_ok else 1
 
 
-def verify_trial(plan: Plan) -> tuple[dict, dict]:
+def verify_trial(plan: Plan, pads: str = "scenario") -> tuple[dict, dict]:
     """``--verify``: the replay as planned (hand-overs in one step) and with
     break-before-make switch-overs, both ending with the release."""
     from planner.replay import ReplaySettings, replay_summary
 
-    make = replay_summary(plan)
+    make = replay_summary(plan, ReplaySettings(pads=pads))
     if not plan.found or plan.switch_overs == 0:
         return make, make
-    return make, replay_summary(plan, ReplaySettings(switch="gap"))
+    return make, replay_summary(plan, ReplaySettings(switch="gap", pads=pads))
 
 
 def format_table(rows: list[Row], verify: bool = False) -> str:

@@ -140,7 +140,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
         "--pads",
         choices=PAD_MODES,
         default=d.pads,
-        help="finger pads: the scenario's discretisation (default) or a dense physical pad",
+        help="finger pads: the scenario's finger points (default) or a dense physical pad",
     )
     p.add_argument(
         "--drift-tolerance",
@@ -274,7 +274,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="plan the paper's Table II regrasps N times each")
     p.add_argument("--trials", type=int, default=10)
     p.add_argument("--json", metavar="FILE")
-    p.add_argument("--verify", action="store_true", help="replay every plan in MuJoCo")
+    p.add_argument(
+        "--verify",
+        action="store_true",
+        help="replay every plan in MuJoCo, as planned and with break-before-make "
+        "switch-overs, each ending with the release",
+    )
+    p.add_argument(
+        "--pads", choices=("scenario", "dense"), default="scenario", help="pads for --verify"
+    )
     p.add_argument("--only", nargs="*", help="built-in scenario names to run")
     p.add_argument(
         "--random",

@@ -42,7 +42,7 @@ def prism(
     pusher_friction: float = 0.6, start=(0.0, 0.0, 0.0), goal=(0.02, 0.0, 0.0), **fingers
 ) -> Scenario:
     """The square prism in the grasp, COM at the object origin, with left, right and
-    bottom line pushers."""
+    bottom line pushers, the paper's point-contact patch."""
     x, z = HALF_L, HALF_H
     pushers = {
         "left": [[-x, -z], [-x, z]],

@@ -104,31 +104,44 @@ def sunflower(center: Array, radius: float, n: int, *, centre_point: bool = True
     return np.asarray(center, dtype=float) + np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
 
 
+def resolved_pads(fingers, pads: str) -> str:
+    """ "points" (the scenario's finger points) or "dense" (the physical pad) for the
+    ``pads`` setting "scenario" or "dense" (see :func:`pad_layout`)."""
+    if pads == "scenario":
+        return "points"
+    if pads == "dense":
+        return "dense"
+    raise ValueError(f"pads must be 'scenario' or 'dense', not {pads!r}")
+
+
 def pad_layout(fingers, pads: str, independent: bool = True) -> tuple[Array, list[list[int]]]:
     """Where one finger's contact spheres sit (``(n, 2)``, gripper frame) and how they are
     grouped onto Y joints (each group one body, one motor: equal penetration, so equal
     normal force for every sphere of a group).
 
-    - ``"scenario"``: the scenario's own discretisation of the patch (a centre point and
-      its rings, :func:`planner.mechanics.contacts.disc_points`), one joint per sphere
-      (one joint in all unless ``independent``). The layout is then part of the
-      scenario, like a pusher's points: how much grip the centre point carries decides
-      whether a pivot can stick.
+    - ``"scenario"``: the scenario's own finger points (a centre point and its rings,
+      :func:`planner.mechanics.contacts.disc_points`), one joint per sphere (one joint
+      in all unless ``independent``). For the paper's point-contact patch the layout is
+      part of the scenario, like a pusher's points: how much grip the centre point
+      carries decides whether a pivot can stick. For a continuous patch it is a
+      19-point (rings 2) stand-in with 1/19 of the grip at the centre; the dense pad is
+      the physical one, but it is not the default yet: it costs ~2x per simulated
+      second, and its 10 noslip sweeps let a 0.2-friction pusher creep more (0.070 mm
+      against 0.021 mm on the same low-friction plan).
     - ``"dense"``: the physical pad, whatever the scenario's discretisation:
       ``DENSE_PAD_SPHERES`` spheres on a uniform-area spiral without a centre point, on
       ``DENSE_PAD_GROUPS`` joints (and ``DENSE_PAD_OPTIONS`` for the solver); sphere k
       rides on joint ``k mod G``, so every group is itself spread over the whole disc and
       a group's bounce leaves the pressure uniform on average."""
     centre = np.asarray(fingers.center, dtype=float)
-    if pads == "scenario":
+    pads = resolved_pads(fingers, pads)
+    if pads == "points":
         pts = disc_points(centre, fingers.radius, fingers.rings)
         n = len(pts)
         return pts, ([[k] for k in range(n)] if independent else [list(range(n))])
-    if pads == "dense":
-        n, g = DENSE_PAD_SPHERES, DENSE_PAD_GROUPS
-        pts = sunflower(centre, fingers.radius, n, centre_point=False)
-        return pts, [list(range(j, n, g)) for j in range(g)]
-    raise ValueError(f"pads must be 'scenario' or 'dense', not {pads!r}")
+    n, g = DENSE_PAD_SPHERES, DENSE_PAD_GROUPS
+    pts = sunflower(centre, fingers.radius, n, centre_point=False)
+    return pts, [list(range(j, n, g)) for j in range(g)]
 
 
 @dataclass(frozen=True)
@@ -267,7 +280,8 @@ def model_xml(
     obj, fing = spec.object, spec.fingers
     half_t = 0.5 * obj.thickness
     lo, hi = scenario.profile.min(axis=0), scenario.profile.max(axis=0)
-    solver = {**OPTIONS, **(DENSE_PAD_OPTIONS if pads == "dense" else {})}
+    dense = resolved_pads(fing, pads) == "dense"
+    solver = {**OPTIONS, **(DENSE_PAD_OPTIONS if dense else {})}
     options = _attrs(timestep=timestep, gravity=_vec(0, 0, -spec.gravity), **solver)
     body = [
         '<body name="object">',
@@ -398,4 +412,12 @@ def build_model(scenario: Scenario, **options) -> ReplayModel:
     return ReplayModel(model, scenario, pushers, obj_q, obj_v, pq, pv, pg, xml, py)
 
 
-__all__ = ["ReplayModel", "build_model", "model_xml", "pusher_geometry", "sunflower"]
+__all__ = [
+    "ReplayModel",
+    "build_model",
+    "model_xml",
+    "pad_layout",
+    "pusher_geometry",
+    "resolved_pads",
+    "sunflower",
+]

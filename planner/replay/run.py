@@ -45,7 +45,7 @@ import numpy as np
 from planner.mechanics import geometry
 from planner.mechanics.geometry import Array
 from planner.plan import Plan, pose_error
-from planner.replay.model import TIMESTEP, ReplayModel, build_model
+from planner.replay.model import TIMESTEP, ReplayModel, build_model, resolved_pads
 from planner.scenario import Scenario
 
 
@@ -83,7 +83,7 @@ class ReplaySettings:
     """m: largest drift of the object while the grasp alone holds it that passes."""
     drift_angle_tolerance: float = math.radians(0.2)
     pads: str = "scenario"
-    """Finger pads: "scenario" (its own discretisation) or "dense" (the physical pad, see
+    """Finger pads: "scenario" (its finger points) or "dense" (the physical pad, see
     :func:`planner.replay.model.pad_layout`)."""
     model_options: dict = field(default_factory=dict)
     """Extra keyword arguments for :func:`planner.replay.model.model_xml`."""
@@ -176,6 +176,8 @@ class ReplayReport:
     settings: ReplaySettings = field(default_factory=ReplaySettings)
     release: HoldReport | None = None
     gaps: list[HoldReport] = field(default_factory=list)
+    pads: str = "points"
+    """The finger pads replayed: "points" (the scenario's) or "dense" (the physical pad)."""
 
     def to_dict(self) -> dict:
         return {
@@ -191,6 +193,7 @@ class ReplayReport:
             "simulated_s": self.simulated_s,
             "wall_s": self.wall_s,
             "pushes": [p.to_dict() for p in self.pushes],
+            "pads": self.pads,
             "release": None if self.release is None else asdict(self.release),
             "gaps": [asdict(g) for g in self.gaps],
             "settings": asdict(self.settings),
@@ -649,6 +652,7 @@ def replay_plan(
         settings=cfg,
         release=release,
         gaps=gaps,
+        pads=resolved_pads(scenario.spec.fingers, cfg.pads),
     )
 
 
@@ -670,7 +674,7 @@ def replay_summary(plan: Plan, settings: ReplaySettings | None = None) -> dict:
         "verdict": r.verdict,
         "passed": r.passed,
         "switch": r.settings.switch,
-        "pads": r.settings.pads,
+        "pads": r.pads,
         "final_error_mm": r.final_error["position_m"] * 1e3,
         "final_error_deg": math.degrees(r.final_error["angle_rad"]),
         "max_slip_mm": r.max_pusher_slip_m * 1e3,

@@ -54,7 +54,7 @@ def format_report(report) -> str:
     cfg = report.settings
     lines = [
         f"replay of {report.scenario} in MuJoCo ({report.simulated_s:.2f} s simulated, "
-        f"{report.wall_s:.1f} s wall; switch-overs: {cfg.switch}, pads: {cfg.pads})"
+        f"{report.wall_s:.1f} s wall; switch-overs: {cfg.switch}, pads: {report.pads})"
     ]
     for p in report.pushes:
         e, x = p.end_error, p.max_error
