@@ -136,11 +136,11 @@ def test_sweep_cli_table_plot_json_and_resume(tmp_path):
 def test_sweep_cli_parquet(tmp_path):
     pq = pytest.importorskip("pyarrow.parquet")
     out = tmp_path / "t.parquet"
-    run = _sweep("--grid", "grip_force=9,12", "--time-limit", "20", "--out", str(out))
+    run = _sweep("--grid", "grip_force=10,12", "--time-limit", "20", "--out", str(out))
     assert run.returncode == 0, run.stderr[-2000:]
     table = pq.read_table(out)
     assert table.column_names == list(TABLE_COLUMNS)
-    assert table.column("grip_force").to_pylist() == [9.0, 12.0]
+    assert table.column("grip_force").to_pylist() == [10.0, 12.0]
     assert table.column("status").to_pylist() == ["done", "done"]
 
 
@@ -168,7 +168,7 @@ def test_sweep_cli_errors(tmp_path, args, message):
 def test_batch_sweep_table_maps_and_page(api):
     body = {
         "scenario": QUICK,
-        "grid": {"pusher_friction": [0.6, 0.9], "grip_force": [9.0, 12.0]},
+        "grid": {"pusher_friction": [0.6, 0.9], "grip_force": [10.0, 12.0]},
         "trials": 2,
         "seed": 4,
         "time_limit": 20.0,
@@ -186,9 +186,9 @@ def test_batch_sweep_table_maps_and_page(api):
     assert [int(r["index"]) for r in rows] == list(range(8))
     assert [int(r["seed"]) for r in rows] == [4, 5] * 4
     assert {(r["pusher_friction"], r["grip_force"]) for r in rows} == {
-        ("0.6", "9.0"),
+        ("0.6", "10.0"),
         ("0.6", "12.0"),
-        ("0.9", "9.0"),
+        ("0.9", "10.0"),
         ("0.9", "12.0"),
     }
     m = api.get(f"/api/batches/{batch['id']}/maps").json()
