@@ -10,8 +10,10 @@
   until its job has finished as cancelled (the task stopped and its partial plan came back).
 - **Scene re-plan**: the scene's default scenario re-planned ``--replans`` times, stopping
   at the first plan as the scene does, timed from submit to the finished plan: through
-  the scene's own process (``server.scene_worker.PlanWorker``) and, alternately, as one
-  task on the Dask engine (one worker), so that both see the same load.
+  the scene's old planning process (``server/scene_worker.py`` read from git history,
+  where it was deleted) and, alternately, through :class:`server.engine.ScenePlanner`
+  (a Dask actor on the engine's one worker), so that both see the same load. With
+  ``--busy``, again while a long plan task keeps that worker busy.
 
 Medians (and p90) in milliseconds. The same script ran on the commit before the engine
 changed, so the two can be compared side by side (see the README).
@@ -25,6 +27,7 @@ import json
 import os
 import queue
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -123,25 +126,54 @@ async def cancel_latency(cancels: int) -> dict[str, dict[str, float]]:
     return {"cancel_to_stopped": _stats(times)}
 
 
-def scene_replan(replans: int) -> dict:
-    """The scene's re-plan through its own process (``PlanWorker``) and the same plan as
-    a task on the Dask engine (one worker), alternately, so both see the same load."""
-    from server.scene_worker import PlanWorker
+def old_plan_worker():
+    """The scene's old planning process, ``server/scene_worker.py`` as it was before the
+    scene moved onto the engine (read from git history, imported from a temporary dir)."""
+    root = Path(__file__).resolve().parent.parent
+    git = ["git", "-C", str(root)]
+    gone = subprocess.run(
+        [*git, "log", "-1", "--format=%H", "--diff-filter=D", "--", "server/scene_worker.py"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    rev = f"{gone}^" if gone else "HEAD"
+    text = subprocess.run(
+        [*git, "show", f"{rev}:server/scene_worker.py"], capture_output=True, text=True, check=True
+    ).stdout
+    where = Path(tempfile.mkdtemp(prefix="prepush-bench-"))
+    (where / "old_scene_worker.py").write_text(text)
+    sys.path.insert(0, str(where))  # spawned children inherit sys.path
+    import old_scene_worker
 
+    return old_scene_worker.PlanWorker
+
+
+def scene_replan(replans: int, busy: bool = False) -> dict:
+    """The scene's re-plan (stop at the first plan) through the old planning process and
+    through :class:`server.engine.ScenePlanner` (a Dask actor on the engine's one worker),
+    alternately, so both see the same load. With ``busy``, a long plan task keeps the
+    engine's worker planning meanwhile (the actor then shares its process)."""
+    from server.engine import Engine, ScenePlanner
+
+    PlanWorker = old_plan_worker()
     events: queue.Queue = queue.Queue()
+    engine = Engine.start(workers=1, scene=True)
     worker = PlanWorker(events.put)
-    engine = None
-    try:
-        from server.engine import Engine
-    except ImportError:  # the commit before the engine
-        Engine = None
-    if Engine is not None:
-        engine = Engine.start(workers=1)
+    actor = ScenePlanner(engine, events.put)
     scenario_json = load_scenario(QUICK).to_json()
+    if busy:
+        spec = load_scenario(QUICK).spec.model_dump(mode="json")
+        spec["pushers"] = [p for p in spec["pushers"] if p["name"] == "bottom"]
+        spec["goal"] = UNREACHABLE_GOAL
+        spec["planner"]["time_limit"] = 600.0
+        engine.submit(
+            "bench-busy", json.dumps(spec), {}, on_event=lambda m: None, on_done=lambda o: None
+        )
 
-    def via_worker() -> tuple[float, float]:
+    def replan(planner) -> tuple[float, float]:
         t0 = time.perf_counter()
-        job = worker.submit(scenario_json, {"first_plan": True})
+        job = planner.submit(scenario_json, {"first_plan": True})
         while True:
             msg = events.get(timeout=60)
             if msg[1] == job and msg[0] in ("done", "error"):
@@ -149,42 +181,31 @@ def scene_replan(replans: int) -> dict:
         assert msg[0] == "done", msg
         return time.perf_counter() - t0, json.loads(msg[2]["plan"])["planning_time_s"]
 
-    def via_engine(k: int) -> tuple[float, float]:
-        done: queue.Queue = queue.Queue()
-        t0 = time.perf_counter()
-        engine.submit(
-            f"bench-{os.getpid()}-{k}",
-            scenario_json,
-            {"first_plan": True, "progress_interval": 0.05},
-            on_event=lambda msg: None,
-            on_done=done.put,
-        )
-        out = done.get(timeout=60)
-        assert out.status == "done", out
-        return time.perf_counter() - t0, json.loads(out.result["plan"])["planning_time_s"]
-
-    rows: dict[str, list[tuple[float, float]]] = {"worker": [], "engine": []}
+    rows: dict[str, list[tuple[float, float]]] = {"process": [], "actor": []}
     try:
         for k in range(replans + 1):
-            w = via_worker()
-            e = via_engine(k) if engine is not None else None
+            w = replan(worker)
+            a = replan(actor)
             if k == 0:
                 continue  # warm-up
-            rows["worker"].append(w)
-            if e is not None:
-                rows["engine"].append(e)
+            rows["process"].append(w)
+            rows["actor"].append(a)
     finally:
         worker.close()
-        if engine is not None:
-            engine.close()
+        actor.close()
+        if busy:
+            engine.cancel("bench-busy")
+        engine.close()
     out = {}
     for kind, values in rows.items():
-        if values:
-            out[kind] = {
-                "replan": _stats([t for t, _ in values]),
-                "planning": _stats([p for _, p in values]),
-                "overhead": _stats([t - p for t, p in values]),
-            }
+        out[kind] = {
+            "replan": _stats([t for t, _ in values]),
+            "planning": _stats([p for _, p in values]),
+            "overhead": _stats([t - p for t, p in values]),
+        }
+    out["actor_minus_process_ms"] = (
+        out["actor"]["replan"]["median_ms"] - out["process"]["replan"]["median_ms"]
+    )
     return out
 
 
@@ -193,6 +214,9 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=40)
     ap.add_argument("--replans", type=int, default=20)
     ap.add_argument("--cancels", type=int, default=10)
+    ap.add_argument(
+        "--busy", action="store_true", help="also re-plan while a long task keeps the worker busy"
+    )
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
     out = {
@@ -200,14 +224,23 @@ def main() -> int:
         "jobs": asyncio.run(job_overhead(args.jobs)),
         "cancel": asyncio.run(cancel_latency(args.cancels)),
         "scene": scene_replan(args.replans),
+        "scene_busy": scene_replan(args.replans, busy=True) if args.busy else {},
     }
     print(f"load average {out['load'][0]:.2f}")
+    for scene in ("scene", "scene_busy"):
+        if out[scene]:
+            print(
+                f"{scene}: actor - process, median: {out[scene]['actor_minus_process_ms']:.1f} ms"
+            )
     parts = [
         ("job", out["jobs"], ("submit_to_running", "submit_to_done", "overhead")),
         ("job", out["cancel"], ("cancel_to_stopped",)),
     ]
-    for kind, part in out["scene"].items():
-        parts.append((f"scene re-plan via {kind}", part, ("replan", "planning", "overhead")))
+    for scene in ("scene", "scene_busy"):
+        for kind, part in out[scene].items():
+            if isinstance(part, dict):
+                what = f"{scene.replace('_', ' ')} re-plan via {kind}"
+                parts.append((what, part, ("replan", "planning", "overhead")))
     for what, part, names in parts:
         for name in names:
             st = part[name]

@@ -680,6 +680,7 @@ def _batch_response(batch: dict[str, Any]) -> dict[str, Any]:
                 "status": job["status"],
                 "overrides": job["overrides"],
                 "error": job["error"],
+                "attempts": job["attempts"],
             }
         )
     finished = sum(v for k, v in by_status.items() if k in FINAL_STATUSES)
@@ -728,7 +729,7 @@ def create_app(
     ``Host`` names answered (default :func:`allowed_hosts` of ``host``); ``keep_days`` and
     ``max_jobs``: the job store's retention (None: keep). Plans run on
     the Dask scheduler at ``cluster``, else on an embedded cluster of ``workers``
-    processes; the scene keeps its own planning process (:mod:`server.scene_worker`)."""
+    processes; the live scene plans there too, through a Dask actor."""
     scene_mod = None
     if scene:
         try:
@@ -747,6 +748,7 @@ def create_app(
             workers=workers,
             cluster=cluster,
             max_queued=max_queued,
+            scene=scene_mod is not None,
         )
         await jobs.start()
         app.state.jobs = jobs

@@ -8,9 +8,13 @@
   on the topic :data:`TOPIC` (``start`` once per attempt, then ``progress`` with the tree
   edges added since the last report); the client receives them through
   :meth:`distributed.Client.subscribe_topic` and hands each to the job's ``on_event``.
-- Cancelling sets a :class:`distributed.Event` named after the job; a thread beside the
-  task waits on it, and the planner's ``should_stop`` reads its flag (no polling RPC in
-  the planning loop). A task that has not started is simply cancelled.
+- Cancelling runs :func:`cancel_here` on the task's worker (:meth:`distributed.Client.run`,
+  on the worker's event loop beside the plan; on every worker if the task has not
+  started): the planner's ``should_stop`` reads a set in the worker's memory, no RPC in
+  the planning loop. A task that has not started is also dropped from the scheduler.
+- The live scene plans through a :class:`SceneActor` on a worker (a Dask actor): its
+  calls go straight from the server's client to that worker, without the scheduler's
+  task bookkeeping; :class:`ScenePlanner` is the scene's side of it.
 - A worker that dies takes its task with it; the scheduler runs the task again elsewhere,
   at most ``distributed.scheduler.allowed-failures`` times (then ``KilledWorker``).
 
@@ -20,6 +24,7 @@ to their own loop or queue. Nothing here imports FastAPI.
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import contextlib
 import logging
@@ -39,10 +44,11 @@ log = logging.getLogger("uvicorn.error")
 TOPIC = "prepush-plan"
 """Worker events of every plan (the scheduler keeps the last
 ``distributed.admin.low-level-log-length`` of them)."""
+PLAN_RESOURCE = "prepush-plan"
+SCENE_RESOURCE = "prepush-scene"
+"""Dask worker resources of an embedded cluster's plan workers and its scene worker."""
 PROGRESS_INTERVAL = 0.2
 """Seconds between progress events of a plan (tree edges are batched in them)."""
-CANCEL_WAIT = 1.0
-"""Seconds a cancel watcher waits on the scheduler per round trip."""
 
 
 def usable_cores() -> int:
@@ -50,10 +56,6 @@ def usable_cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
         return max(1, os.cpu_count() or 1)
-
-
-def cancel_event_name(job: str) -> str:
-    return f"prepush-cancel-{job}"
 
 
 def job_error_message(exc: BaseException) -> str:
@@ -75,29 +77,20 @@ def finite(x: Any) -> float | None:
 # ============================================================================ worker side
 
 
-class _CancelWatch:
-    """The job's cancel flag, set by a thread that waits on the job's Dask Event."""
+_CANCELLED: collections.OrderedDict[str, None] = collections.OrderedDict()
+"""Jobs asked to stop, in this worker process (set by :func:`cancel_here`, read by the
+plan's ``should_stop``: a dict lookup, no RPC in the planning loop)."""
+CANCELLED_KEPT = 10_000
+"""Cancelled job ids a worker remembers (a cancel may arrive before its task starts)."""
 
-    def __init__(self, job: str):
-        import distributed
 
-        self.flag = threading.Event()
-        self._over = threading.Event()
-        self._event = distributed.Event(cancel_event_name(job), client=distributed.get_client())
-        threading.Thread(target=self._watch, name=f"cancel-{job}", daemon=True).start()
-
-    def _watch(self) -> None:
-        while not self._over.is_set():
-            try:
-                if self._event.wait(timeout=CANCEL_WAIT):
-                    self.flag.set()
-                    return
-            except Exception:  # scheduler gone: the task's result has no taker either
-                self.flag.set()
-                return
-
-    def close(self) -> None:
-        self._over.set()
+def cancel_here(*jobs: str) -> None:
+    """Mark ``jobs`` cancelled in this worker process; run by :meth:`distributed.Client.run`
+    on the worker's event loop, so it never waits behind a plan."""
+    for job in jobs:
+        _CANCELLED[job] = None
+    while len(_CANCELLED) > CANCELLED_KEPT:
+        _CANCELLED.popitem(last=False)
 
 
 def _yield_to_api() -> None:
@@ -115,36 +108,35 @@ _NICED = False
 
 
 def warm() -> int:
-    """Import the planner and connect the worker's client before the first plan."""
-    import distributed
-
+    """Import the planner before the first plan."""
     import planner.planning  # noqa: F401
 
     _yield_to_api()
-    distributed.get_client()
     return os.getpid()
 
 
-def run_plan(job: str, scenario_json: str, options: dict[str, Any]) -> dict[str, Any]:
-    """One plan on a Dask worker. ``options``: ``first_plan`` (stop at the first plan
-    that reaches the goal), ``progress_interval`` (s), and planner overrides.
+def plan_here(
+    scenario_json: str,
+    options: dict[str, Any],
+    *,
+    emit: Callable[[dict[str, Any]], None],
+    stopped: Callable[[], bool],
+    source: str,
+) -> dict[str, Any]:
+    """One plan in this process, wherever it runs (a task or the scene's actor).
 
-    Returns ``{"plan": JSON, "cancelled": bool, "first_plan": bool}``; raises on a
-    scenario the planner refuses."""
-    import distributed
-
+    ``options``: ``first_plan`` (stop at the first plan that reaches the goal),
+    ``progress_interval`` (s between progress events) and planner overrides. ``emit``
+    gets each progress event: the planner's counters and the tree edges (E, 2, 3)
+    (parent q, child q; m, m, rad) added since the last one, as little-endian bytes.
+    Returns ``{"plan": JSON, "first_plan": bool}``; raises on a scenario the planner
+    refuses."""
     from planner.planning import plan_regrasp
     from planner.scenario import parse_scenario
 
-    _yield_to_api()
-    worker = distributed.get_worker()
     options = dict(options)
     first_plan = bool(options.pop("first_plan", False))
     interval = float(options.pop("progress_interval", PROGRESS_INTERVAL))
-    worker.log_event(
-        TOPIC, {"job": job, "kind": "start", "worker": worker.address, "pid": os.getpid()}
-    )
-    watch = _CancelWatch(job)
     found = False
     last = 0.0
     edges: list[np.ndarray] = []
@@ -173,30 +165,116 @@ def run_plan(job: str, scenario_json: str, options: dict[str, Any]) -> dict[str,
             "temperature": finite(p.temperature),
             "done": bool(p.done),
         }
-        worker.log_event(
-            TOPIC,
+        emit(
             {
-                "job": job,
                 "kind": "progress",
                 "progress": progress,
                 "edges": e.astype("<f4").tobytes(),
                 "labels": lab.astype("<i2").tobytes(),
-            },
+            }
         )
 
     def should_stop() -> bool:
-        return watch.flag.is_set() or (first_plan and found)
+        return stopped() or (first_plan and found)
 
-    try:
-        scenario = parse_scenario(scenario_json, source=f"job {job}")
-        plan = plan_regrasp(scenario, on_progress=on_progress, should_stop=should_stop, **options)
-    finally:
-        watch.close()
+    scenario = parse_scenario(scenario_json, source=source)
+    plan = plan_regrasp(scenario, on_progress=on_progress, should_stop=should_stop, **options)
     return {
         "plan": plan.model_dump_json(),
-        "cancelled": watch.flag.is_set(),
         "first_plan": first_plan and found and plan.reason == "cancelled",
     }
+
+
+def run_plan(job: str, scenario_json: str, options: dict[str, Any]) -> dict[str, Any]:
+    """One plan as a Dask task: worker events on :data:`TOPIC` (``start`` once per
+    attempt, then ``progress``), stopped by :func:`cancel_here`. Returns
+    :func:`plan_here`'s result and ``cancelled``."""
+    import distributed
+
+    _yield_to_api()
+    worker = distributed.get_worker()
+    worker.log_event(
+        TOPIC, {"job": job, "kind": "start", "worker": worker.address, "pid": os.getpid()}
+    )
+
+    def stopped() -> bool:
+        return job in _CANCELLED
+
+    try:
+        out = plan_here(
+            scenario_json,
+            options,
+            emit=lambda msg: worker.log_event(TOPIC, {"job": job, **msg}),
+            stopped=stopped,
+            source=f"job {job}",
+        )
+        return {**out, "cancelled": stopped()}
+    finally:
+        _CANCELLED.pop(job, None)
+
+
+class SceneActor:
+    """The live scene's planner on a worker (a Dask actor): one plan at a time on its own
+    thread, the newest job wins. Calls come straight from the server's client (no
+    scheduler hop); :meth:`plan` and :meth:`stop` are coroutines on the worker's event
+    loop, so a stop never waits behind a running plan."""
+
+    def __init__(self):
+        self._latest = 0
+        self._stopped = 0
+        self._thread = concurrent.futures.ThreadPoolExecutor(1, "prepush-scene-plan")
+
+    async def plan(self, job: int, topic: str, scenario_json: str, options: dict) -> dict:
+        """Plan ``job`` (after the running one stops: a newer job stops it). Progress
+        events go to ``topic`` numbered from 1 (``seq``); the result says how many
+        (``events``), so the client can hand them on before the result. Returns
+        ``{"status": "done", "plan", "first_plan", "stopped"}``, ``{"status":
+        "cancelled"}`` (superseded before it started) or ``{"status": "error",
+        "error"}``."""
+        import asyncio
+
+        import distributed
+
+        self._latest = max(self._latest, job)
+        worker = distributed.get_worker()
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(
+            self._thread, self._plan, worker, job, topic, scenario_json, options
+        )
+
+    async def stop(self, job: int) -> None:
+        """Stop ``job`` and every older one."""
+        self._stopped = max(self._stopped, job)
+
+    def _superseded(self, job: int) -> bool:
+        return self._latest > job or self._stopped >= job
+
+    def _plan(self, worker, job: int, topic: str, scenario_json: str, options: dict) -> dict:
+        from planner.scenario import ScenarioError
+
+        if self._superseded(job):
+            return {"status": "cancelled", "events": 0}
+        seq = 0
+
+        def emit(msg: dict[str, Any]) -> None:
+            nonlocal seq
+            seq += 1
+            worker.log_event(topic, {"job": job, "seq": seq, **msg})
+
+        try:
+            out = plan_here(
+                scenario_json,
+                options,
+                emit=emit,
+                stopped=lambda: self._superseded(job),
+                source="scene",
+            )
+        except ScenarioError as exc:
+            return {"status": "error", "error": str(exc), "events": seq}
+        except Exception as exc:
+            log.warning("scene plan failed", exc_info=True)
+            return {"status": "error", "error": job_error_message(exc), "events": seq}
+        return {"status": "done", **out, "stopped": self._superseded(job), "events": seq}
 
 
 def decode_tree(msg: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -224,6 +302,8 @@ class _Task:
     future: Any
     on_event: Callable[[dict[str, Any]], None]
     on_done: Callable[[Outcome], None]
+    worker: str | None = None
+    """The worker running the current attempt (from its ``start`` event)."""
 
 
 class Engine:
@@ -236,19 +316,29 @@ class Engine:
         self.expected_workers = expected_workers
         self._tasks: dict[str, _Task] = {}
         self._cancelled: set[str] = set()
-        """Jobs whose cancel Event was set (cleared when their task ends)."""
+        """Jobs asked to stop (a retried attempt is told again when it starts)."""
         self._lock = threading.Lock()
         self._control = concurrent.futures.ThreadPoolExecutor(1, "prepush-engine-control")
         self.workers = 0
         self.nthreads = 0
         self.closed = False
+        self._scene_nanny = None
+        self._scene_resources: dict[str, float] | None = None
+        self._plan_resources: dict[str, float] | None = None
+        self.scene_actor: tuple[Any, Any] | None = None
+        """(future, actor) of a :class:`SceneActor` made by ``start(scene=True)``, for
+        the first :class:`ScenePlanner` to take."""
         client.subscribe_topic(TOPIC, self._on_topic)
         self.refresh()
 
     @classmethod
-    def start(cls, address: str | None = None, *, workers: int | None = None) -> Engine:
+    def start(
+        cls, address: str | None = None, *, workers: int | None = None, scene: bool = False
+    ) -> Engine:
         """Connect to ``address``, or start an embedded cluster of ``workers`` (default:
-        the usable cores) worker processes. Blocking: call it off the event loop."""
+        the usable cores) worker processes; with ``scene``, also place the live scene's
+        actor (while every worker thread is free: an actor is made by a task). Blocking:
+        call it off the event loop."""
         import dask
         import distributed
 
@@ -269,11 +359,54 @@ class Engine:
                 dashboard_address="127.0.0.1:0",
                 silence_logs=logging.ERROR,
                 env={"PREPUSH_WORKER_NICE": os.environ.get("PREPUSH_WORKER_NICE", "5")},
+                # Plans only where this resource is: not in the scene's worker.
+                resources={PLAN_RESOURCE: 1},
             )
-            client = distributed.Client(cluster)
+            # Results and the scene's actor calls straight from the workers (loopback),
+            # not relayed by the scheduler. (On a cluster, Dask's own setting decides:
+            # distributed.client.direct-to-workers.)
+            client = distributed.Client(cluster, direct_to_workers=True)
             engine = cls(client, cluster, expected_workers=n)
         engine.warm()
+        if scene:
+            if not address:
+                engine.start_scene_worker()
+            engine.scene_actor = engine.new_scene_actor()
         return engine
+
+    def start_scene_worker(self) -> None:
+        """One more worker process in the embedded cluster, for the live scene's actor
+        alone (plans need :data:`PLAN_RESOURCE`, which it lacks): a re-plan in the scene
+        never shares a process, and its interpreter lock, with a batch plan."""
+        import distributed
+
+        async def start():
+            return await distributed.Nanny(
+                self.address,
+                nthreads=1,
+                host="127.0.0.1",
+                name="prepush-scene",
+                resources={SCENE_RESOURCE: 1},
+                dashboard=False,
+                silence_logs=logging.ERROR,
+            )
+
+        self._scene_nanny = self.client.sync(start)
+        self._scene_resources = {SCENE_RESOURCE: 1}
+        self._plan_resources = {PLAN_RESOURCE: 1}
+        self.refresh()
+
+    def new_scene_actor(self) -> tuple[Any, Any]:
+        """A :class:`SceneActor` on some worker: (its future, the actor). Blocking; waits
+        for a free worker thread."""
+        future = self.client.submit(
+            SceneActor,
+            actor=True,
+            key=f"prepush-scene-{secrets.token_hex(4)}",
+            priority=100,
+            resources=self._scene_resources,
+        )
+        return future, future.result()
 
     # ------------------------------------------------------------------ state
 
@@ -288,6 +421,8 @@ class Engine:
             nthreads = self.client.nthreads()
         except Exception:
             return
+        if self._scene_nanny is not None:  # not a worker for plans
+            nthreads.pop(self._scene_nanny.worker_address, None)
         self.workers = len(nthreads)
         self.nthreads = sum(nthreads.values())
 
@@ -318,6 +453,7 @@ class Engine:
                 key=f"plan-{job}-{secrets.token_hex(4)}",
                 priority=priority,
                 pure=False,
+                resources=self._plan_resources,
             )
             self._tasks[job] = _Task(future, on_event, on_done)
 
@@ -325,10 +461,7 @@ class Engine:
             outcome = _outcome(fut)
             with self._lock:
                 task = self._tasks.pop(job, None)
-                was_cancelled = job in self._cancelled
                 self._cancelled.discard(job)
-            if was_cancelled:
-                self._later(self._clear_event, job)
             if task is not None:
                 task.on_done(outcome)
 
@@ -342,7 +475,9 @@ class Engine:
             if task is None or self.closed:
                 return
             self._cancelled.add(job)
-        self._later(self._set_event, job)
+            worker = task.worker
+        # A task not started yet may start anywhere: every worker remembers the cancel.
+        self._later(self._send_cancel, [job], worker)
         if not started:
             self._later(task.future.cancel)
 
@@ -360,17 +495,11 @@ class Engine:
         with contextlib.suppress(RuntimeError):  # closed
             self._control.submit(fn, *args)
 
-    def _set_event(self, job: str) -> None:
-        import distributed
-
+    def _send_cancel(self, jobs: list[str], worker: str | None) -> None:
+        """Tell ``worker`` (None: every worker) to stop ``jobs``: one RPC, run on the
+        worker's event loop beside the plan."""
         with contextlib.suppress(Exception):
-            distributed.Event(cancel_event_name(job), client=self.client).set()
-
-    def _clear_event(self, job: str) -> None:
-        import distributed
-
-        with contextlib.suppress(Exception):
-            distributed.Event(cancel_event_name(job), client=self.client).clear()
+            self.client.run(cancel_here, *jobs, workers=None if worker is None else [worker])
 
     def _restart(self, worker: str) -> None:
         try:
@@ -380,8 +509,13 @@ class Engine:
 
     def _on_topic(self, event) -> None:
         _, msg = event
+        job = msg.get("job")
         with self._lock:
-            task = self._tasks.get(msg.get("job"))
+            task = self._tasks.get(job)
+            if task is not None and msg.get("kind") == "start":
+                task.worker = msg.get("worker")
+                if job in self._cancelled:  # a retried attempt: tell its new worker
+                    self._later(self._send_cancel, [job], task.worker)
         if task is not None:
             try:
                 task.on_event(msg)
@@ -394,18 +528,156 @@ class Engine:
             return
         self.closed = True
         with self._lock:
-            tasks = list(self._tasks.items())
+            jobs = list(self._tasks)
             self._tasks.clear()
-        for job, _task in tasks:
-            self._set_event(job)
         self._control.shutdown(wait=True)
+        if jobs:
+            self._send_cancel(jobs, None)
         with contextlib.suppress(Exception):
             self.client.unsubscribe_topic(TOPIC)
+        if self._scene_nanny is not None:
+            with contextlib.suppress(Exception):
+                self.client.sync(self._scene_nanny.close, timeout=10)
         with contextlib.suppress(Exception):
             self.client.close(timeout=5)
         if self.cluster is not None:
             with contextlib.suppress(Exception):
                 self.cluster.close(timeout=10)
+
+
+SCENE_FLUSH_S = 1.0
+"""Seconds a scene result waits for its last progress events (they travel through the
+scheduler, the result straight from the worker)."""
+
+
+class ScenePlanner:
+    """The live scene's side of its :class:`SceneActor`: one plan at a time, the newest
+    wins.
+
+    :meth:`submit` starts a job (stopping the running one) and returns its number;
+    :meth:`cancel` stops it. ``sink`` receives, on the client's thread and in this order,
+    ``("progress", job, dict)`` (the planner's counters, ``new_edges`` (E, 2, 3) and
+    ``new_labels`` (E,)), then ``("done", job, {"plan": JSON, "stopped_by": None | "user" |
+    "first plan"})``, ``("error", job, message)`` or ``("cancelled", job, None)``.
+
+    Without an ``engine`` it starts its own (one embedded worker) and closes it with
+    itself. If the actor's worker dies, a new actor is made and the job runs again once.
+    """
+
+    def __init__(self, engine: Engine | None, sink: Callable[[tuple], None]):
+        self._owns_engine = engine is None
+        self.engine = engine if engine is not None else Engine.start(workers=1)
+        self._client = self.engine.client
+        self._sink = sink
+        self._topic = f"prepush-scene-{secrets.token_hex(4)}"
+        self._lock = threading.Lock()
+        self._job = 0
+        self._seen: dict[int, int] = {}
+        """Progress events handed on, per job (client thread only)."""
+        self._waiting: dict[int, tuple[int, tuple]] = {}
+        """Results waiting for their last progress events: job -> (events, message)."""
+        self._finished = 0
+        """The newest job whose result was handed on (later events of it are dropped)."""
+        self.closed = False
+        actor = self.engine.scene_actor or self.engine.new_scene_actor()
+        self.engine.scene_actor = None
+        self._future, self._actor = actor
+        self._client.subscribe_topic(self._topic, self._on_topic)
+
+    # ------------------------------------------------------------------ scene's thread
+
+    def submit(self, scenario_json: str, overrides: dict | None = None) -> int:
+        """Start a job (the running one stops); returns its number."""
+        with self._lock:
+            self._job += 1
+            job = self._job
+        self._client.loop.add_callback(self._run, job, scenario_json, dict(overrides or {}))
+        return job
+
+    def cancel(self) -> None:
+        """Stop the running job (its partial plan still arrives)."""
+        self._client.loop.add_callback(self._stop, self._job)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        with contextlib.suppress(Exception):
+            self._actor.stop(self._job).result(timeout=5)
+        with contextlib.suppress(Exception):
+            self._client.unsubscribe_topic(self._topic)
+        with contextlib.suppress(Exception):
+            self._future.release()
+        if self._owns_engine:
+            self.engine.close()
+
+    # ------------------------------------------------------------------ client's thread
+
+    async def _stop(self, job: int) -> None:
+        with contextlib.suppress(Exception):
+            await self._actor.stop(job)
+
+    async def _run(self, job: int, scenario_json: str, options: dict) -> None:
+        import asyncio
+
+        options = {"progress_interval": 0.0, **options}
+        for attempt in (1, 2):
+            actor = self._actor
+            try:
+                out = await actor.plan(job, self._topic, scenario_json, options)
+                break
+            except Exception as exc:  # the actor's worker is gone (or cannot be reached)
+                if self.closed or job != self._job or attempt == 2:
+                    self._hand_on(job, 0, ("error", job, f"the scene's planner was lost: {exc}"))
+                    return
+                log.warning("scene planner lost (%s): a new one", exc)
+                if actor is self._actor:
+                    try:
+                        self._future, self._actor = await asyncio.to_thread(
+                            self.engine.new_scene_actor
+                        )
+                    except Exception as err:
+                        self._hand_on(job, 0, ("error", job, f"no scene planner: {err}"))
+                        return
+        if out["status"] == "done":
+            stopped_by = "user" if out["stopped"] else "first plan" if out["first_plan"] else None
+            msg = ("done", job, {"plan": out["plan"], "stopped_by": stopped_by})
+        elif out["status"] == "error":
+            msg = ("error", job, out["error"])
+        else:
+            msg = ("cancelled", job, None)
+        self._hand_on(job, out["events"], msg)
+
+    def _hand_on(self, job: int, events: int, msg: tuple) -> None:
+        """Hand ``msg`` (a job's result) on once its ``events`` progress events have."""
+        if self._seen.get(job, 0) >= events:
+            self._finish(job, msg)
+            return
+        self._waiting[job] = (events, msg)
+        self._client.loop.call_later(SCENE_FLUSH_S, self._flush, job)
+
+    def _flush(self, job: int) -> None:
+        waiting = self._waiting.pop(job, None)
+        if waiting is not None:
+            self._finish(job, waiting[1])
+
+    def _finish(self, job: int, msg: tuple) -> None:
+        self._waiting.pop(job, None)
+        self._seen.pop(job, None)
+        self._finished = max(self._finished, job)
+        self._sink(msg)
+
+    def _on_topic(self, event) -> None:
+        _, msg = event
+        job = msg["job"]
+        if job <= self._finished and job not in self._waiting:
+            return
+        edges, labels = decode_tree(msg)
+        self._sink(("progress", job, {**msg["progress"], "new_edges": edges, "new_labels": labels}))
+        self._seen[job] = self._seen.get(job, 0) + 1
+        waiting = self._waiting.get(job)
+        if waiting is not None and self._seen[job] >= waiting[0]:
+            self._finish(job, waiting[1])
 
 
 def _outcome(fut) -> Outcome:
@@ -428,10 +700,12 @@ def _describe(exc: BaseException | None, fut) -> str:
     import distributed
 
     if isinstance(exc, distributed.KilledWorker):
-        tries = dask.config.get("distributed.scheduler.allowed-failures")
+        retries = dask.config.get("distributed.scheduler.allowed-failures")
+        with contextlib.suppress(Exception):  # the scheduler's own bound, if it came along
+            retries = int(exc.allowed_failures)
         return (
-            "the planner's worker process died on every attempt "
-            f"(Dask gave up after {tries} retries)"
+            f"the planner's worker process died on each of its {retries + 1} attempts "
+            f"(distributed.scheduler.allowed-failures = {retries})"
         )
     if exc is None:
         return f"the task ended as {fut.status}"

@@ -16,7 +16,8 @@ Storage grows with what users keep, not with what they send:
   any more; :meth:`JobStore.delete` removes one finished job. Freed pages go back to the
   file (``auto_vacuum = INCREMENTAL``).
 
-Schema 1 files (a scenario copy in every job and plan) are migrated when opened.
+Older files are migrated when opened, keeping every stored job: schema 1 (a scenario
+copy in every job and plan) and schema 2 (no ``attempts`` count).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from typing import Any
 
 from planner.scenario import merge_changes
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -54,7 +55,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     summary TEXT,
     plan TEXT,
     error TEXT,
-    cancel_requested INTEGER NOT NULL DEFAULT 0
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    attempts INTEGER NOT NULL DEFAULT 0
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status);
 CREATE INDEX IF NOT EXISTS jobs_batch ON jobs (batch_id, batch_index);
@@ -76,7 +78,7 @@ INTERRUPTED_MESSAGE = "the server stopped while this plan was running"
 
 _JOB_COLUMNS = (
     "id, batch_id, batch_index, status, scenario_name, overrides, time_limit, created_at, "
-    "started_at, finished_at, progress, summary, error, cancel_requested"
+    "started_at, finished_at, progress, summary, error, cancel_requested, attempts"
 )
 
 
@@ -115,6 +117,8 @@ class JobStore:
                 )
             if version < 2:
                 self._migrate_to_2()
+            if version < 3:
+                self._migrate_to_3()
             self._db.executescript(_SCHEMA)
             self._db.execute(
                 "INSERT OR REPLACE INTO meta (key, value) VALUES ('schema', ?)",
@@ -155,6 +159,13 @@ class JobStore:
             raise
         db.execute("PRAGMA auto_vacuum=INCREMENTAL")
         db.execute("VACUUM")
+
+    def _migrate_to_3(self) -> None:
+        """Schema 3 counts each job's attempts (a task lost with its worker runs again):
+        one column, 0 for the jobs stored before it."""
+        columns = {r[1] for r in self._db.execute("PRAGMA table_info(jobs)")}
+        if "attempts" not in columns:
+            self._db.execute("ALTER TABLE jobs ADD COLUMN attempts INTEGER NOT NULL DEFAULT 0")
 
     def close(self) -> None:
         with self._lock:
@@ -241,11 +252,14 @@ class JobStore:
                 rows,
             )
 
-    def mark_running(self, job_id: str) -> None:
+    def mark_running(self, job_id: str, attempt: int = 1) -> None:
+        """The job's task started (``attempt``: 1, then 2... when Dask runs it again
+        after its worker was lost)."""
         with self._lock, self._db:
             self._db.execute(
-                "UPDATE jobs SET status='running', started_at=? WHERE id=? AND status='queued'",
-                (time.time(), job_id),
+                "UPDATE jobs SET status='running', started_at=COALESCE(started_at, ?), "
+                "attempts=? WHERE id=? AND status IN ('queued', 'running')",
+                (time.time(), attempt, job_id),
             )
 
     def set_progress(self, job_id: str, progress: dict[str, Any]) -> None:

@@ -270,6 +270,11 @@ class Job(BaseModel):
     summary: PlanSummary
     error: str | None = None
     cancel_requested: bool = False
+    attempts: int = Field(
+        0,
+        description="Times its task started: more than 1 when a worker was lost and Dask "
+        "ran it again (bounded: see the error of a job that failed so).",
+    )
     plan: Plan | None = Field(None, description="The plan, once the job is done.")
 
 
@@ -402,6 +407,7 @@ class BatchItem(PlanSummary):
     status: JobStatus
     overrides: dict[str, Any]
     error: str | None = None
+    attempts: int = Field(0, description="Times its task started (see Job.attempts).")
 
 
 class BatchSummary(BaseModel):

@@ -1,7 +1,7 @@
 """The live Viser scene: see the planner think, edit the setup, re-plan on the spot.
 
 :func:`scene_lifespan` starts a :class:`LiveScene` (a ``viser.ViserServer`` on an internal
-port, a planning worker process and one scene-writer thread); :data:`router` serves the
+port, a planner on the Dask engine and one scene-writer thread); :data:`router` serves the
 viser client under ``/scene/`` and relays its websocket to the internal port, so a user
 needs only the FastAPI address.
 
@@ -33,6 +33,7 @@ from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan
 from planner.planning import default_bounds
 from planner.scenario import Scenario, ScenarioError, builtin_names, load_scenario, parse_scenario
+from server.engine import Engine, ScenePlanner
 from server.scene_gui import SceneGui
 from server.scene_nodes import world_poses
 from server.scene_objects import (
@@ -47,7 +48,6 @@ from server.scene_objects import (
     xyz,
 )
 from server.scene_views import WRENCH_SIZE, TreeView, WrenchView
-from server.scene_worker import PlanWorker
 
 DEFAULT_SCENARIO = "square-prism-offset-high-friction"
 DEBOUNCE_S = 0.15
@@ -75,8 +75,12 @@ class LiveScene:
         port: int = 0,
         scenario: str | Scenario | None = None,
         envmap: bool | None = None,
+        engine: Engine | None = None,
     ):
+        """``engine``: the Dask engine to plan on (the app's); without one the scene
+        starts its own."""
         self.host = host
+        self._engine = engine
         self._events: queue.Queue = queue.Queue()
         self._stopping = False
         self.builtins = builtin_names()
@@ -125,7 +129,7 @@ class LiveScene:
         self.status: dict[str, Any] = {"job": 0, "state": "idle", "found": None}
         self._show_scenario(first)
 
-        self.worker = PlanWorker(lambda msg: self._events.put(("worker", msg)))
+        self.worker = ScenePlanner(self._engine, lambda msg: self._events.put(("worker", msg)))
         self._writer = threading.Thread(target=self._run, name="scene-writer", daemon=True)
         self._writer.start()
         self.post("plan", None)
@@ -859,7 +863,11 @@ async def scene_lifespan(app, host: str = "127.0.0.1", scenario=None, port: int 
     """
     if port is None:
         port = int(os.environ.get("PREPUSH_SCENE_PORT", "0"))
-    scene = await asyncio.to_thread(LiveScene, host=host, port=port, scenario=scenario)
+    jobs = getattr(app.state, "jobs", None)
+    engine = None if jobs is None else jobs.engine
+    scene = await asyncio.to_thread(
+        LiveScene, host=host, port=port, scenario=scenario, engine=engine
+    )
     app.state.scene = scene
     shown = "localhost" if host in ("0.0.0.0", "") else host
     print(

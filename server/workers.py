@@ -163,10 +163,12 @@ class JobManager:
         max_queued: int = 10_000,
         budget_grace: float = 10.0,
         cancel_grace: float = 5.0,
+        scene: bool = False,
     ):
         """``cluster``: a Dask scheduler's address, else an embedded cluster of
         ``workers`` processes is started; ``engine``: one already running (not closed
-        by :meth:`stop`)."""
+        by :meth:`stop`); ``scene``: place the live scene's actor before queued jobs
+        take the workers."""
         self.store = store
         self.size = workers or default_workers()
         self.cluster = cluster
@@ -175,6 +177,7 @@ class JobManager:
         self.cancel_grace = cancel_grace
         self.engine: Engine | None = engine
         self._owns_engine = engine is None
+        self._scene = scene
         self.loop: asyncio.AbstractEventLoop | None = None
         self._queue: collections.deque[str] = collections.deque()
         self._live: dict[str, _Live] = {}
@@ -196,7 +199,9 @@ class JobManager:
                 self._queue.append(job_id)
         if self.engine is None:
             try:
-                self.engine = await asyncio.to_thread(Engine.start, self.cluster, workers=self.size)
+                self.engine = await asyncio.to_thread(
+                    Engine.start, self.cluster, workers=self.size, scene=self._scene
+                )
             except OSError as exc:
                 where = f"the Dask scheduler at {self.cluster}" if self.cluster else "Dask"
                 raise RuntimeError(f"cannot plan on {where}: {exc}") from exc
@@ -509,9 +514,9 @@ class JobManager:
         live.attempts += 1
         live.worker = msg.get("worker")
         live.started = time.monotonic()
+        self.store.mark_running(live.id, live.attempts)
         if live.attempts == 1:
             live.status = "running"
-            self.store.mark_running(live.id)
         else:
             # Its worker died and Dask runs it again: the tree starts over.
             log.warning("job %s: attempt %d on %s", live.id, live.attempts, live.worker)

@@ -7,6 +7,7 @@ running task. Every process started here is stopped by its PID."""
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import os
 import signal
@@ -198,12 +199,17 @@ def test_killed_worker_mid_batch_loses_nothing(cluster, server_factory, tmp_path
     assert done["summary"]["by_status"] == {"done": 12}, done["items"]
     with sqlite3.connect(server.db) as con:
         rows = con.execute(
-            "SELECT batch_index, status, plan IS NOT NULL FROM jobs WHERE batch_id=?",
+            "SELECT batch_index, status, plan IS NOT NULL, attempts FROM jobs WHERE batch_id=?",
             (batch["id"],),
         ).fetchall()
     assert sorted(r[0] for r in rows) == list(range(12))  # none lost, none duplicated
-    assert all(status == "done" and has_plan for _, status, has_plan in rows)
+    assert all(status == "done" and has_plan for _, status, has_plan, _ in rows)
     assert "attempt 2" in server.log()  # the lost task really ran again
+    # ... and the store counts it: the killed worker's job ran twice, the others once.
+    attempts = sorted(r[3] for r in rows)
+    assert attempts[0] == 1 and attempts[-1] == 2, attempts
+    again = [i for i in done["items"] if i["attempts"] == 2]
+    assert again, done["items"]
 
 
 def test_restarted_server_resumes_queued_work(cluster, server_factory, tmp_path):
@@ -235,8 +241,45 @@ def test_restarted_server_resumes_queued_work(cluster, server_factory, tmp_path)
     assert {item["status"] for item in done["items"]} <= {"done", "interrupted"}
 
 
+def test_a_task_whose_workers_keep_dying_fails_with_the_reason(tmp_path):
+    """Dask's retry bound set to 0 (``distributed.scheduler.allowed-failures``): the worker
+    killed under a running plan fails the job at once, saying why and how often."""
+    import dask
+    import distributed  # noqa: F401  (its defaults in dask.config before the override)
+
+    from server.engine import Engine
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        engine = Engine.start(workers=1)
+    try:
+        started, done = [], []
+        spec = copy.deepcopy(UNREACHABLE["scenario"])
+        spec["goal"] = UNREACHABLE["goal"]
+        spec["planner"]["time_limit"] = 60.0
+        engine.submit(
+            "doomed",
+            json.dumps(spec),
+            {},
+            on_event=lambda m: started.append(m) if m["kind"] == "start" else None,
+            on_done=done.append,
+        )
+        deadline = time.monotonic() + 60
+        while not started:
+            assert time.monotonic() < deadline, "the task did not start"
+            time.sleep(0.05)
+        os.kill(started[0]["pid"], signal.SIGKILL)
+        while not done:
+            assert time.monotonic() < deadline, "the task did not end"
+            time.sleep(0.05)
+        assert done[0].status == "failed"
+        assert "died on each of its 1 attempts" in done[0].error, done[0].error
+        assert "allowed-failures = 0" in done[0].error
+    finally:
+        engine.close()
+
+
 def test_delete_stops_a_running_task(server_factory, tmp_path):
-    """DELETE of a running plan: its task sees the Dask Event and stops (the benchmark
+    """DELETE of a running plan: its worker is told at once and the task stops (the benchmark
     measures how fast; here, loosely, within the DELETE's own 2 s wait)."""
     server = server_factory(tmp_path / "cancel.db", env={"PREPUSH_WORKERS": "1"})
     api = server.client()

@@ -129,3 +129,34 @@ def test_a_schema_1_file_is_migrated(tmp_path):
     assert con.execute("SELECT COUNT(*) FROM scenarios").fetchone()[0] == 1
     assert con.execute("PRAGMA auto_vacuum").fetchone()[0] == 2  # incremental
     assert len(con.execute("SELECT request FROM batches").fetchone()[0]) < 200
+
+
+def test_a_schema_2_file_gets_attempts_and_keeps_every_job(tmp_path):
+    db = tmp_path / "v2.db"
+    store = JobStore(db)
+    store.insert_jobs([row("done"), row("queued"), row("running")])
+    store.finish("done", "done", plan_json=plan_for(store, "done"))
+    store.mark_running("running")
+    store.close()
+    con = sqlite3.connect(db)  # back to schema 2: no attempts column
+    con.execute("ALTER TABLE jobs DROP COLUMN attempts")
+    con.execute("UPDATE meta SET value='2' WHERE key='schema'")
+    con.commit()
+    con.close()
+
+    store = JobStore(db)
+    assert {j["id"]: j["status"] for j in store.list()} == {
+        "done": "done",
+        "queued": "queued",
+        "running": "running",
+    }
+    assert json.loads(store.plan_json("done"))["found"] is True
+    assert {j["attempts"] for j in store.list()} == {0}  # not known before schema 3
+    store.mark_running("queued")
+    store.mark_running("queued", attempt=2)  # its worker died; Dask ran it again
+    job = store.get("queued")
+    assert (job["status"], job["attempts"]) == ("running", 2)
+    assert store.finish("queued", "done") and not store.finish("queued", "failed")
+    store.close()
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT value FROM meta WHERE key='schema'").fetchone()[0] == "3"
