@@ -87,6 +87,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     plan = plan_regrasp(scenario, on_progress=None if args.quiet else _progress_bar(limit))
     if args.out:
         plan.save(args.out)
+    if args.html:
+        from pathlib import Path
+
+        from server.replay_html import replay_html  # viser: only when asked for
+
+        Path(args.html).write_text(replay_html(plan), encoding="utf-8")
     if args.json:
         print(plan.model_dump_json(indent=1))
     else:
@@ -268,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-switch-overs", type=int)
     p.add_argument("--out", metavar="PLAN.json")
     p.add_argument("--json", action="store_true", help="print the plan as JSON")
+    p.add_argument(
+        "--html", metavar="FILE", help="write the plan's 3D replay as one HTML file (offline)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_plan)
 

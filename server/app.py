@@ -527,6 +527,31 @@ def _api_router() -> APIRouter:
         return Response(text, media_type="application/json")
 
     @api.get(
+        "/plans/{job_id}/replay.html",
+        response_class=HTMLResponse,
+        responses={409: {"model": ErrorResponse, "description": "No plan yet."}},
+        tags=["plans"],
+    )
+    async def get_plan_replay(job_id: _JOB_ID, request: Request) -> Response:
+        """The plan's 3D playback as one self-contained HTML file that opens offline
+        (viser's scene serializer; the same file as ``prepush plan --html``)."""
+        from server.replay_html import replay_html
+
+        jobs = manager(request)
+        job = jobs.get(job_id, with_plan=False)
+        if job is None:
+            raise _not_found("plan job", "path.job_id", job_id)
+        text = jobs.store.plan_json(job_id)
+        if text is None:
+            raise InputError(
+                [("path.job_id", f"job {job_id!r} has no plan (status {job['status']})")],
+                status=409,
+                kind="no plan",
+            )
+        html = await asyncio.to_thread(replay_html, Plan.model_validate_json(text))
+        return HTMLResponse(html)
+
+    @api.get(
         "/plans/{job_id}/events",
         response_class=StreamingResponse,
         responses={

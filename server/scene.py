@@ -32,8 +32,15 @@ from planner.mechanics import geometry
 from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan
 from planner.planning import default_bounds
-from planner.scenario import Scenario, ScenarioError, builtin_names, load_scenario, parse_scenario
+from planner.scenario import (
+    Scenario,
+    ScenarioError,
+    builtin_names,
+    load_scenario,
+    parse_scenario,
+)
 from server.engine import Engine, ScenePlanner
+from server.replay_html import replay_html
 from server.scene_gui import SceneGui
 from server.scene_nodes import world_poses
 from server.scene_objects import (
@@ -41,12 +48,14 @@ from server.scene_objects import (
     GRAVITY_COLOR,
     NET_FRICTION_COLOR,
     PhysicalScene,
+    perimeter,
     place_on_boundary,
     pusher_color,
     pusher_shapes,
     theta_of,
     xyz,
 )
+from server.scene_status import key_html, reason_words, status_line
 from server.scene_views import WRENCH_SIZE, TreeView, WrenchView
 
 DEFAULT_SCENARIO = "square-prism-offset-high-friction"
@@ -54,8 +63,6 @@ DEBOUNCE_S = 0.15
 MESH_FACES = 200_000
 """Uploaded meshes with more triangles are drawn as their extruded profile."""
 FRAME_S = 1 / 30
-PLAYBACK_S = 3.0
-"""A plan plays in about this long, whatever its number of steps."""
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
@@ -63,7 +70,11 @@ VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "inde
 
 def envmap_enabled() -> bool:
     """``PREPUSH_SCENE_ENVMAP=0`` turns viser's HDRI off (software rendering stalls on it)."""
-    return os.environ.get("PREPUSH_SCENE_ENVMAP", "1").strip().lower() not in ("0", "false", "no")
+    return os.environ.get("PREPUSH_SCENE_ENVMAP", "1").strip().lower() not in (
+        "0",
+        "false",
+        "no",
+    )
 
 
 class LiveScene:
@@ -121,6 +132,7 @@ class LiveScene:
         self._cost_t: list[float] = []
         self._cost_v: list[float] = []
         self._deadline: float | None = None
+        self._step_series: tuple | None = None
         self._edit_time: float | None = None
         self._playing = False
         self._play_pos = 0.0
@@ -156,9 +168,10 @@ class LiveScene:
             section_color=(190, 190, 200),
         )
         cam = s.initial_camera
-        # Centred right of the content: the GUI panel covers the right of the window.
-        cam.position = (0.1, -0.42, 0.11)
-        cam.look_at = (0.1, 0.0, 0.0)
+        # Framed on the block of content (object, C-space and wrench views on its right),
+        # centred between the outcome window (left) and the control panel (right).
+        cam.position = (0.06, -0.36, 0.035)
+        cam.look_at = (0.06, 0.0, 0.0)
         cam.up = (0.0, 0.0, 1.0)
         cam.near = 0.002
         cam.fov = math.radians(50)
@@ -181,6 +194,7 @@ class LiveScene:
             "grip_force": spec.fingers.grip_force,
             "mass": spec.object.mass,
             "goal": list(spec.goal),
+            "start": list(spec.start),
             "pushers": [{"name": p.name, "friction": p.friction} for p in spec.pushers],
         }
         out["scenario"]["drawn"] = dict(self.objects.drawn)
@@ -248,11 +262,15 @@ class LiveScene:
     # -- planning
 
     def _schedule(self) -> None:
-        """A change: cancel the running plan now, re-plan after a quiet DEBOUNCE_S."""
+        """A change: cancel the running plan now, re-plan after a quiet DEBOUNCE_S. The
+        shown outcome is stale until the new plan starts (for good when re-planning is off)."""
         self._edit_time = time.perf_counter()
+        self._set_status(stale=True)
         if self.gui.auto.value:
             self.worker.cancel()
             self._deadline = self._edit_time + DEBOUNCE_S
+        self._render_stats()
+        self._show_hold()
 
     def _on_plan(self, _payload) -> None:
         self._deadline = None
@@ -270,7 +288,8 @@ class LiveScene:
     def _start_plan(self) -> None:
         overrides: dict[str, Any] = {}
         self.job = self.worker.submit(
-            self.scenario_json(), overrides | {"first_plan": bool(self.gui.first_plan.value)}
+            self.scenario_json(),
+            overrides | {"first_plan": bool(self.gui.first_plan.value)},
         )
         self._clear_plan()
         self._cost_t, self._cost_v = [], []
@@ -287,7 +306,11 @@ class LiveScene:
             best_cost=None,
             requested_at=self._edit_time,
             latency_s=None,
+            stale=False,
+            pushes=[],
+            threshold=None,
         )
+        self.objects.goal_verdict(None)
         self._render_stats()
 
     def _on_worker(self, msg) -> None:
@@ -337,7 +360,7 @@ class LiveScene:
         stopped = stopped_by == "user"
         reason = "first plan (stop at first plan)" if stopped_by == "first plan" else plan.reason
         now = time.perf_counter()
-        self._set_status(
+        final = dict(
             state="stopped" if stopped else "finished",
             found=plan.found,
             reason=reason,
@@ -347,14 +370,29 @@ class LiveScene:
             switch_overs=plan.switch_overs if plan.found else None,
             best_cost=plan.cost,
             pushes=[p.pusher for p in plan.pushes],
+            threshold=None if self.gui.first_plan.value else plan.scenario.planner.max_switch_overs,
+            first_plan=bool(self.gui.first_plan.value),
             # from the last edit (or the Plan click) to the re-planned scene on its way
             latency_s=None if self._edit_time is None else now - self._edit_time,
             finished_at=time.time(),
         )
+        words = reason_words({**self.status, **final}, self.scenario)
+        if not plan.found and not stopped:
+            # a goal refused before any search (the planner's check) or not reached
+            self.objects.goal_verdict("refused" if plan.iterations == 0 else "unreached", words)
+        # the state last: whoever polls sees 'finished' with the scene already updated
+        self._set_status(**final)
         self._edit_time = None
         self._render_stats()
 
     def _render_stats(self) -> None:
+        self._set_status(reason_text=reason_words(self.status, self.scenario))
+        line = status_line(self.status)
+        self.gui.status.content = line
+        self.gui.status_over.content = line
+        self._render_table()
+
+    def _render_table(self) -> None:
         s = self.status
         state = s.get("state", "idle")
         if state == "finished":
@@ -394,8 +432,9 @@ class LiveScene:
         try:
             scenario = self.scenario.with_changes(**changes)
         except ScenarioError as exc:
-            text = "; ".join(f"{field}: {reason}" for field, reason in exc.errors)
-            self._error(f"change refused — {text}")
+            text = "; ".join(f"`{field}`: {reason}" for field, reason in exc.errors)
+            self._error(f"change refused, the fields show what is used — {text}")
+            self._revert()
             return False
         self.gui.errors.content = ""
         self.scenario = scenario
@@ -404,6 +443,11 @@ class LiveScene:
             self._show_scenario(scenario, keep_gui=True, move_gizmo=not goal_from_gizmo)
         self._schedule()
         return True
+
+    def _revert(self) -> None:
+        """Put every field back to the value in use (server-side sets: no re-plan)."""
+        self.gui.load(self.scenario, self.gui.selected_index(self.scenario))
+        self.objects.set_goal(self.scenario.goal)
 
     def _on_edit(self, changes: dict) -> None:
         self._apply(changes)
@@ -419,14 +463,28 @@ class LiveScene:
 
     def _on_pusher_move(self, _payload) -> None:
         i = self.gui.selected_index(self.scenario)
-        geom = place_on_boundary(
-            self.scenario.profile, self.gui.position.value / 1e3, self.gui.length.value / 1e3
-        )
+        asked_s, asked_len = self.gui.position.value, self.gui.length.value
+        total = perimeter(self.scenario.profile) * 1e3
+        s_mm = min(max(asked_s, 0.0), total)
+        len_mm = max(asked_len, 0.0)
+        geom = place_on_boundary(self.scenario.profile, s_mm / 1e3, len_mm / 1e3)
         pushers = self.scenario.spec.model_dump(mode="json")["pushers"]
         pushers[i].pop("segment", None)
         pushers[i].pop("point", None)
         pushers[i].update(geom)
-        self._apply({"pushers": pushers})
+        if self._apply({"pushers": pushers}):
+            self.gui.show_selected(self.scenario, i)  # what is used, clamped
+            notes = []
+            used_s, used_len = self.gui.position.value, self.gui.length.value
+            if abs(used_s - asked_s) > 0.05:
+                notes.append(
+                    f"along boundary {asked_s:g} mm → {used_s:g} mm "
+                    f"(the boundary is {total:.1f} mm; a pusher stays on one edge)"
+                )
+            if abs(used_len - asked_len) > 0.05:
+                notes.append(f"length {asked_len:g} mm → {used_len:g} mm (fits its edge)")
+            if notes:
+                self._error("clamped: " + "; ".join(notes))
 
     def _on_pusher_button(self, which: str) -> None:
         pushers = self.scenario.spec.model_dump(mode="json")["pushers"]
@@ -451,6 +509,45 @@ class LiveScene:
             if self._apply({"pushers": pushers}, rebuild=False):
                 self._show_scenario(self.scenario)
 
+    def _on_start_fields(self, _payload) -> None:
+        if self._apply({"start": self.gui.start_from_fields()}):
+            self.gui.set_start(self.scenario.start)
+
+    def _show_hold(self) -> None:
+        """The grasp-alone verdict at the start and the goal (planner/mechanics grasp_hold:
+        the finger patch's limit surface against the weight), live with every edit."""
+        lines = []
+        for where, q in (("start", self.scenario.start), ("goal", self.scenario.goal)):
+            try:
+                h = self.model.grasp_hold(np.asarray(q, dtype=float))
+            except Exception as exc:  # a pose off the object has no hold to speak of
+                lines.append(f"- {where}: no verdict ({exc})")
+                continue
+            if h.holds:
+                lines.append(
+                    f"- {where}: the grasp alone holds the object, hold margin "
+                    f"{h.margin:+.2f} (it needs {100 * (1 - h.margin):.0f} % of the "
+                    "finger friction)"
+                )
+            else:
+                need = 1.0 / max(1.0 + h.margin, 1e-9)
+                lines.append(
+                    f"- ⚠ {where}: the grasp alone **cannot hold** the object's weight, hold "
+                    f"margin {h.margin:+.2f}"
+                    + ("" if h.margin <= -1 else f" (it needs {need:.2f}× the finger friction)")
+                    + ": raise the grip force or the finger friction"
+                )
+        self.gui.hold.content = "\n".join(lines)
+        self._set_status(
+            hold={
+                w: float(self.model.grasp_hold(np.asarray(q, dtype=float)).margin)
+                for w, q in (
+                    ("start", self.scenario.start),
+                    ("goal", self.scenario.goal),
+                )
+            }
+        )
+
     def _on_goal_fields(self, _payload) -> None:
         self._apply({"goal": self.gui.goal_from_fields()}, rebuild=False)
         self.objects.set_goal(self.scenario.goal)
@@ -462,6 +559,26 @@ class LiveScene:
         if self._apply({"goal": goal}, rebuild=False):
             self.gui.set_goal(goal)
             self._setup_tree(self.scenario)
+
+    def _on_export(self, client) -> None:
+        """The shown plan as one self-contained HTML replay, downloaded by who asked."""
+        if client is None:
+            return
+        if self.plan is None or self.status.get("stale"):
+            self._error("export: no plan for these settings yet (press Plan)")
+            return
+        plan, name = self.plan, f"{self.scenario.name}-replay.html"
+
+        def build() -> None:  # off the writer thread: it runs a private viser server
+            try:
+                client.send_file_download(name, replay_html(plan).encode("utf-8"))
+            except Exception as exc:
+                self.post("error_message", f"export failed: {type(exc).__name__}: {exc}")
+
+        threading.Thread(target=build, name="scene-export", daemon=True).start()
+
+    def _on_error_message(self, message: str) -> None:
+        self._error(message)
 
     def _on_load(self, name: str) -> None:
         try:
@@ -497,7 +614,10 @@ class LiveScene:
         """A scenario made from a mesh file (planner/mesh.py), drawn with the mesh itself."""
         from planner.mesh import mesh_options, scenario_from_mesh
 
-        values = {"units": self.gui.mesh_units.value, "density": self.gui.mesh_density.value}
+        values = {
+            "units": self.gui.mesh_units.value,
+            "density": self.gui.mesh_density.value,
+        }
         try:
             made = scenario_from_mesh(uploaded.content, uploaded.name, mesh_options(values))
         except ScenarioError as exc:
@@ -529,7 +649,12 @@ class LiveScene:
         self._show_step(int(self.gui.step.value))
 
     def _show_scenario(
-        self, scenario: Scenario, *, keep_gui: bool = False, move_gizmo=True, selected=None
+        self,
+        scenario: Scenario,
+        *,
+        keep_gui: bool = False,
+        move_gizmo=True,
+        selected=None,
     ) -> None:
         """Rebuild the physical scene and views for a scenario; the GUI follows unless
         ``keep_gui`` (the change came from the GUI itself)."""
@@ -542,10 +667,15 @@ class LiveScene:
                 self.objects.set_goal(scenario.goal)
             self._setup_tree(scenario)
             self.wrench.clear()
+            spec = scenario.spec
+            ref = scenario.mass * spec.gravity + 2 * spec.fingers.friction * spec.fingers.grip_force
+            self.wrench.set_scale(WRENCH_SIZE / max(ref, 1e-9))
         if not keep_gui:
             sel = self.gui.selected_index(scenario) if selected is None else selected
             self.gui.load(scenario, sel)
+        self.gui.key.content = key_html(scenario)
         self._clear_plan()
+        self._show_hold()
 
     def _gizmo_callback(self, event) -> None:
         if event.client is not None:
@@ -554,7 +684,12 @@ class LiveScene:
     def _setup_tree(self, scenario: Scenario) -> None:
         low, high = default_bounds(scenario)
         self.tree.setup(
-            scenario.rho, scenario.start, scenario.goal, low, high, scenario.pusher_names
+            scenario.rho,
+            scenario.start,
+            scenario.goal,
+            low,
+            high,
+            scenario.pusher_names,
         )
 
     # -- playback
@@ -568,6 +703,8 @@ class LiveScene:
         self.gui.play.disabled = True
         self.gui.play.label = "Play"
         self.gui.step_info.content = ""
+        self.gui.step_plot.visible = False
+        self._step_series = None
         self.objects.set_pose(self.scenario.start)
         self.objects.highlight(None)
         self.objects.show_trace(self.scenario, self.poses, self.labels)
@@ -593,6 +730,8 @@ class LiveScene:
         self.tree.show_path(self.poses, self.labels[:-1])
         if n < 2:
             return
+        self._step_series = self._per_step(n)
+        self.gui.step_plot.visible = True
         self.gui.step.max = n - 1
         self.gui.step.disabled = False
         self.gui.play.disabled = False
@@ -619,9 +758,19 @@ class LiveScene:
             self._last_frame = time.perf_counter()
         self.gui.play.label = "Pause" if self._playing else "Play"
 
+    def _per_step(self, n: int) -> tuple[np.ndarray, ...]:
+        """(step, active pusher's friction margin, sticking and sliding finger points)."""
+        margin, stick, slide = np.zeros(n), np.zeros(n), np.zeros(n)
+        for j in range(n):
+            d = self._step_data(j)
+            margin[j] = d["verdict"].margin
+            stick[j] = int(d["check"].sticking.sum())
+            slide[j] = len(d["check"].sticking) - stick[j]
+        return np.arange(n, dtype=float), margin, stick, slide
+
     def _advance(self, now: float) -> None:
         n = len(self.poses)
-        self._play_pos += max(1.0, n / (PLAYBACK_S / FRAME_S)) * (now - self._last_frame) / FRAME_S
+        self._play_pos += float(self.gui.speed.value) * (now - self._last_frame)
         self._last_frame = now
         j = min(int(self._play_pos), n - 1)
         self.gui.step.value = j
@@ -691,6 +840,11 @@ class LiveScene:
                     verdict.stable,
                     WRENCH_SIZE / max(ref, 1e-9),
                 )
+        if self._step_series is not None:
+            x, m, st, sl = self._step_series
+            now = np.full(len(x), np.nan)
+            now[j] = 100 * m[j]
+            self.gui.step_plot.data = (x, 100 * m, st, sl, now)
         stick = int(check.sticking.sum())
         margin = verdict.margin
         self.gui.step_info.content = (

@@ -39,11 +39,18 @@ class SceneGui:
         self.pusher_sliders: list = []
         self._pusher_handles: list = []
 
+        # The outcome first, where the eye lands: the same status line sits over the scene.
+        self.status = gui.add_markdown("**starting…**")
+        self.errors = gui.add_markdown("")
+        self._outcome_panel(gui, post)
+
         with gui.add_folder("Scenario"):
             self.scenario = gui.add_dropdown("Scenario", tuple(builtins), initial_value=builtins[0])
             self.scenario.on_update(_user(post, "load"))
             self.upload = gui.add_upload_button(
-                "Upload scenario JSON", icon=viser.Icon.UPLOAD, mime_type="application/json"
+                "Upload scenario JSON",
+                icon=viser.Icon.UPLOAD,
+                mime_type="application/json",
             )
             self.upload.on_upload(_user(post, "upload"))
             self.mesh_upload = gui.add_upload_button(
@@ -56,11 +63,14 @@ class SceneGui:
             self.mesh_upload.on_upload(_user(post, "mesh_upload"))
             self.mesh_units = gui.add_dropdown("Mesh units", ("mm", "m"), initial_value="mm")
             self.mesh_density = gui.add_number(
-                "Mesh density (kg/m³)", initial_value=1000.0, min=1.0, max=25_000.0, step=10.0
+                "Mesh density (kg/m³)",
+                initial_value=1000.0,
+                min=1.0,
+                max=25_000.0,
+                step=10.0,
             )
             self.download = gui.add_button("Download edited JSON", icon=viser.Icon.DOWNLOAD)
             self.download.on_click(lambda e: post("download", e.client))
-            self.errors = gui.add_markdown("")
 
         with gui.add_folder("Grasp"):
             self.finger_friction = gui.add_slider(
@@ -71,8 +81,19 @@ class SceneGui:
                 "Grip force (N)", min=0.5, max=40.0, step=0.1, initial_value=9.0
             )
             _edits(self.grip, post, "fingers", "grip_force")
-            self.mass = gui.add_number("Mass (g)", initial_value=200.0, min=1.0, step=1.0)
+            self.mass = gui.add_number(
+                "Mass (g)",
+                initial_value=200.0,
+                step=1.0,  # no client min: the server refuses and says why
+            )
             _edits(self.mass, post, "object", "mass", lambda grams: grams / 1e3)
+            gui.add_markdown("Where the fingers hold the object at the start (object pose):")
+            self.start_x = gui.add_number("Start x (mm)", initial_value=0.0, step=0.5)
+            self.start_z = gui.add_number("Start z (mm)", initial_value=0.0, step=0.5)
+            self.start_t = gui.add_number("Start θ (deg)", initial_value=0.0, step=1.0)
+            for h in (self.start_x, self.start_z, self.start_t):
+                h.on_update(_user(post, "start_fields", lambda e: None))
+            self.hold = gui.add_markdown("")
 
         with gui.add_folder("Pushers") as self.pusher_folder:
             self.pusher_list = gui.add_folder("Friction", expand_by_default=True)
@@ -106,7 +127,16 @@ class SceneGui:
                 "Robustness margin", min=0.0, max=0.9, step=0.01, initial_value=0.0
             )
             _edits(self.margin, post, "planner", "margin")
-            self.switch_overs = gui.add_number("Max switch-overs", initial_value=0, min=0, step=1)
+            self.switch_overs = gui.add_number(
+                "Search on until ≤ switch-overs",
+                initial_value=0,
+                min=0,
+                step=1,
+                hint="A threshold, not a cap: the search keeps improving until a plan has at "
+                "most this many switch-overs. If the budget ends first, the best plan found "
+                "is shown, with more; the status line says so. Ignored while 'Stop at first "
+                "plan' is on.",
+            )
             self.switch_overs.on_update(
                 _user(
                     post,
@@ -142,14 +172,6 @@ class SceneGui:
                 visible=False,
             )
 
-        with gui.add_folder("Playback"):
-            self.step = gui.add_slider("Step", min=0, max=1, step=1, initial_value=0, disabled=True)
-            self.step.on_update(_user(post, "step"))
-            self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, disabled=True)
-            self.play.on_click(lambda e: post("play", None))
-            self.autoplay = gui.add_checkbox("Play new plans", initial_value=True)
-            self.step_info = gui.add_markdown("")
-
         with gui.add_folder("View", expand_by_default=False):
             self.show_tree = gui.add_checkbox("Tree (C-space)", initial_value=True)
             self.show_tree.on_update(_user(post, "view"))
@@ -157,6 +179,47 @@ class SceneGui:
             self.show_wrench.on_update(_user(post, "view"))
             self.show_forces = gui.add_checkbox("Force arrows", initial_value=True)
             self.show_forces.on_update(_user(post, "view"))
+
+    def _outcome_panel(self, gui, post: Post) -> None:
+        """A window over the scene: the status line, playback and its per-step plot, and a
+        key to every colour and arrow."""
+        self.panel = gui.add_panel()
+        with self.panel.add_tab("Outcome", viser.Icon.ROUTE):
+            self.status_over = gui.add_markdown("**starting…**")
+            self.step = gui.add_slider("Step", min=0, max=1, step=1, initial_value=0, disabled=True)
+            self.step.on_update(_user(post, "step"))
+            self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, disabled=True)
+            self.play.on_click(lambda e: post("play", None))
+            self.speed = gui.add_slider(
+                "Speed (steps/s)", min=1.0, max=60.0, step=1.0, initial_value=10.0
+            )
+            self.autoplay = gui.add_checkbox("Play new plans", initial_value=True)
+            self.step_info = gui.add_markdown("")
+            self.step_plot = gui.add_uplot(
+                data=(np.array([0.0, 1.0]),) + (np.array([np.nan, np.nan]),) * 4,
+                series=(
+                    {"label": "step"},
+                    {"label": "friction margin %", "stroke": "#1f77b4", "width": 2},
+                    {"label": "sticking points", "stroke": "#e0a000", "width": 1.5},
+                    {"label": "sliding points", "stroke": "#d62728", "width": 1.5},
+                    {
+                        "label": "now",
+                        "stroke": "#fa14a0",
+                        "width": 0,
+                        "points": {"show": True, "size": 10, "fill": "#fa14a0"},
+                    },
+                ),
+                title="active pusher's friction margin (%), finger points",
+                scales={"x": {"time": False}},
+                axes=({"label": "step"}, {"label": "% / points"}),
+                aspect=1.8,
+                visible=False,
+            )
+            self.export = gui.add_button("Export replay (HTML)", icon=viser.Icon.DOWNLOAD)
+            self.export.on_click(lambda e: post("export", e.client))
+        with self.panel.add_tab("Key", viser.Icon.INFO_CIRCLE):
+            self.key = gui.add_html("")
+        self.panel.float(x=12, y=12, width=380)
 
     # ---------------------------------------------------------------- from a scenario
 
@@ -172,12 +235,25 @@ class SceneGui:
         self.margin.value = p.margin
         self.switch_overs.value = p.max_switch_overs
         self.set_goal(spec.goal)
+        self.set_start(spec.start)
         self.rebuild_pushers(scenario, selected)
 
     def set_goal(self, goal) -> None:
         self.goal_x.value = round(goal[0] * 1e3, 2)
         self.goal_z.value = round(goal[1] * 1e3, 2)
         self.goal_t.value = round(math.degrees(goal[2]), 2)
+
+    def set_start(self, start) -> None:
+        self.start_x.value = round(start[0] * 1e3, 2)
+        self.start_z.value = round(start[1] * 1e3, 2)
+        self.start_t.value = round(math.degrees(start[2]), 2)
+
+    def start_from_fields(self) -> list[float]:
+        return [
+            self.start_x.value / 1e3,
+            self.start_z.value / 1e3,
+            math.radians(self.start_t.value),
+        ]
 
     def goal_from_fields(self) -> list[float]:
         return [

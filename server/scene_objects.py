@@ -35,12 +35,15 @@ PALETTE = np.array(
 )
 OBJECT_COLOR = (176, 184, 196)
 GOAL_COLOR = (60, 200, 90)
+GOAL_UNREACHED_COLOR = (240, 150, 30)
+GOAL_REFUSED_COLOR = (220, 30, 30)
 FINGER_COLOR = (150, 155, 170)
 PAD_COLOR = (200, 160, 60)
 FRICTION_COLOR = (230, 60, 60)
 NET_FRICTION_COLOR = (160, 0, 0)
 STICK_COLOR = (255, 200, 0)
-GRAVITY_COLOR = (120, 120, 120)
+GRAVITY_COLOR = (25, 25, 25)
+"""Near-black: the object is grey."""
 
 
 def pusher_color(i: int) -> tuple[int, int, int]:
@@ -289,7 +292,10 @@ class PhysicalScene:
             "line_segments",
             "/object/edges",
             np.concatenate(
-                [outline_segments(profile, -t / 2 - 2e-4), outline_segments(profile, t / 2)]
+                [
+                    outline_segments(profile, -t / 2 - 2e-4),
+                    outline_segments(profile, t / 2),
+                ]
             ),
             (40, 40, 50),
             thickness=2.0,
@@ -376,7 +382,11 @@ class PhysicalScene:
                 "line_segments",
                 f"/object/pushers/{i}/contact",
                 np.stack(
-                    [xyz(p.points[:1], -t / 2 - 1e-3), xyz(p.points[-1:], -t / 2 - 1e-3)], axis=1
+                    [
+                        xyz(p.points[:1], -t / 2 - 1e-3),
+                        xyz(p.points[-1:], -t / 2 - 1e-3),
+                    ],
+                    axis=1,
                 )
                 if len(p.points) > 1
                 else np.stack([xyz(p.points, -t / 2 - 1e-3), xyz(p.points, t / 2 + 1e-3)], 1),
@@ -389,7 +399,7 @@ class PhysicalScene:
                 f"/object/pushers/{i}/label",
                 p.name,
                 position=xyz(p.center - p.normal * 1.2e-2, -t / 2)[0],
-                font_screen_scale=0.7,
+                font_screen_scale=1.0,
             )
             self.pusher_nodes.append([body, normals, contact, label])
 
@@ -401,7 +411,11 @@ class PhysicalScene:
                 "/goal",
                 scale=0.03,
                 line_width=2.5,
-                active_axes=(True, False, True),  # X, Z arrows, XZ plane, rotation about Y
+                active_axes=(
+                    True,
+                    False,
+                    True,
+                ),  # X, Z arrows, XZ plane, rotation about Y
                 depth_test=False,
                 position=xyz(goal[:2])[0],
                 wxyz=wxyz(goal[2]),
@@ -429,6 +443,27 @@ class PhysicalScene:
         )
 
     # -- updating
+
+    def goal_verdict(self, verdict: str | None, reason: str = "") -> None:
+        """Colour the goal ghost: None (green), 'unreached' (orange, no plan within the
+        budget) or 'refused' (red: the planner refused the goal), the reason beside it."""
+        color = {None: GOAL_COLOR, "unreached": GOAL_UNREACHED_COLOR}.get(
+            verdict, GOAL_REFUSED_COLOR
+        )
+        ghost = self.nodes.get("/goal/ghost")
+        if ghost is not None:
+            ghost.color = color
+            ghost.opacity = 0.25 if verdict is None else 0.45
+        if verdict is None:
+            self.nodes.retire("/goal/reason")
+        else:
+            self.nodes.add(
+                "label",
+                "/goal/reason",
+                ("goal refused: " if verdict == "refused" else "not reached: ") + reason,
+                position=(0.0, 0.0, 0.03),
+                font_screen_scale=0.9,
+            )
 
     def set_goal(self, goal) -> None:
         if self.goal_controls is not None:
@@ -459,7 +494,12 @@ class PhysicalScene:
         pts = np.stack([xyz(com[:-1], y), xyz(com[1:], y)], axis=1)
         colors = np.repeat(PALETTE[labels % len(PALETTE)][:, None, :], 2, axis=1)
         self.nodes.add(
-            "line_segments", "/trace", pts, colors, thickness=3.0, thickness_units="screen"
+            "line_segments",
+            "/trace",
+            pts,
+            colors,
+            thickness=3.0,
+            thickness_units="screen",
         )
 
     def show_forces(self, scenario: Scenario, forces: np.ndarray, colors, sticking) -> None:

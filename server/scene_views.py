@@ -18,8 +18,9 @@ from server.scene_objects import GOAL_COLOR, PALETTE, pusher_color
 CHUNK = 2000
 """Tree segments per scene node: only the open chunk is ever resent."""
 
-CSPACE_ORIGIN = np.array([0.17, 0.0, 0.0])
-WRENCH_ORIGIN = np.array([-0.13, 0.0, 0.0])
+# The object at the origin, the two abstract views stacked on its right: one framed block.
+CSPACE_ORIGIN = np.array([0.13, 0.0, 0.055])
+WRENCH_ORIGIN = np.array([0.13, 0.0, -0.075])
 WRENCH_SIZE = 0.05
 """Length of the drawn cone rays and of the largest wrench arrow, m."""
 
@@ -29,6 +30,16 @@ def _box_edges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     corners = lo + corners * (hi - lo)
     pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
     return np.stack([[corners[a], corners[b]] for a, b in pairs])
+
+
+def nice_ticks(lo: float, hi: float, count: int = 4) -> np.ndarray:
+    """Round values inside [lo, hi], about ``count`` of them (1, 2 or 5 times a power of 10)."""
+    span = max(hi - lo, 1e-12)
+    raw = span / max(count, 1)
+    power = 10 ** np.floor(np.log10(raw))
+    step = min((m * power for m in (1, 2, 5, 10)), key=lambda v: abs(v - raw))
+    first = np.ceil(lo / step) * step
+    return np.arange(first, hi + 1e-9 * span, step)
 
 
 def _about_z(angle: float) -> tuple[float, float, float, float]:
@@ -83,7 +94,10 @@ class TreeView:
         hi = np.minimum(np.maximum(s_m, g_m) + pad, metric(high))
         self.center = 0.5 * (lo + hi)
         self.scale = 0.09 / float(np.max(hi - lo))
-        box_lo, box_hi = (lo - self.center) * self.scale, (hi - self.center) * self.scale
+        box_lo, box_hi = (
+            (lo - self.center) * self.scale,
+            (hi - self.center) * self.scale,
+        )
         add = self.nodes.add
         add(
             "line_segments",
@@ -98,11 +112,43 @@ class TreeView:
         add("icosphere", "/cspace/goal", radius=2.5e-3, color=GOAL_COLOR, position=g)
         add("label", "/cspace/goal_label", "goal", position=g + np.array([0, 0, 6e-3]))
         for name, pos in (
-            ("x", (box_hi[0] + 6e-3, box_lo[1], box_lo[2])),
-            ("ρθ", (box_lo[0], box_hi[1] + 6e-3, box_lo[2])),
-            ("z", (box_lo[0], box_lo[1], box_hi[2] + 6e-3)),
+            ("x (mm)", (box_hi[0] + 8e-3, box_lo[1], box_lo[2])),
+            ("θ (°)", (box_lo[0], box_hi[1] + 8e-3, box_lo[2])),
+            ("z (mm)", (box_lo[0], box_lo[1], box_hi[2] + 6e-3)),
         ):
-            add("label", f"/cspace/axis_{name}", name, position=pos, font_screen_scale=0.8)
+            add(
+                "label",
+                f"/cspace/axis_{name}",
+                name,
+                position=pos,
+                font_screen_scale=0.9,
+            )
+        # Ticks along the three front edges, in mm and degrees.
+        ticks, k = [], 0
+        for axis, scale_to_unit in ((0, 1e3), (1, 180 / np.pi / rho), (2, 1e3)):
+            # theta recedes into the depth: two ticks, or their labels overlap
+            for v in nice_ticks(lo[axis], hi[axis], 2 if axis == 1 else 3):
+                p = box_lo.copy()
+                p[axis] = (v - self.center[axis]) * self.scale
+                off = np.zeros(3)
+                off[2 if axis != 2 else 0] = -3e-3
+                ticks.append([p, p + off])
+                add(
+                    "label",
+                    f"/cspace/tick_{k}",
+                    f"{v * scale_to_unit:.3g}",
+                    position=p + 2.5 * off,
+                    font_screen_scale=0.7,
+                )
+                k += 1
+        add(
+            "line_segments",
+            "/cspace/ticks",
+            np.asarray(ticks, dtype=float).reshape(-1, 2, 3),
+            (120, 120, 130),
+            thickness=1.0,
+            thickness_units="screen",
+        )
         self.title.position = (0.0, 0.0, float(box_hi[2]) + 0.015)
         for i, name in enumerate(labels):
             add(
@@ -125,7 +171,7 @@ class TreeView:
                     float(box_lo[1]),
                     float(box_lo[2]) - 0.02,
                 ),
-                font_screen_scale=0.6,
+                font_screen_scale=0.9,
             )
         self.nodes.retire_all("/cspace/", keep=self.nodes.touched | {"/cspace/title"})
 
@@ -205,7 +251,11 @@ class TreeView:
         marker = self.nodes.get("/cspace/current")
         if marker is None:
             self.nodes.add(
-                "icosphere", "/cspace/current", radius=2.2e-3, color=(250, 20, 160), position=pos
+                "icosphere",
+                "/cspace/current",
+                radius=2.2e-3,
+                color=(250, 20, 160),
+                position=pos,
             )
         else:
             marker.position = pos
@@ -222,9 +272,9 @@ class WrenchView:
         self.scale = 1.0
         axes = np.array(
             [
-                [[-0.03, 0, 0], [0.03, 0, 0]],
-                [[0, -0.03, 0], [0, 0.03, 0]],
-                [[0, 0, -0.03], [0, 0, 0.03]],
+                [[-0.06, 0, 0], [0.06, 0, 0]],
+                [[0, -0.04, 0], [0, 0.04, 0]],
+                [[0, 0, -0.03], [0, 0, 0.06]],
             ]
         )
         self.nodes.add(
@@ -236,16 +286,58 @@ class WrenchView:
             thickness_units="screen",
         )
         self.title = self.nodes.add(
-            "label", "/wrench/title", "wrench space (fx, fz, τy/ρ)", position=(0.0, 0.0, 0.065)
+            "label",
+            "/wrench/title",
+            "wrench space (fx, fz, τy/ρ)",
+            position=(0.0, 0.0, 0.085),
         )
-        for name, pos in (("fx", (0.034, 0, 0)), ("τy/ρ", (0, 0.034, 0)), ("fz", (0, 0, 0.034))):
+        # Names past the cone's reach (its rays are WRENCH_SIZE long).
+        for name, pos in (
+            ("fx", (0.065, 0, 0)),
+            ("τy/ρ", (0, 0.045, 0)),
+            ("fz", (0.004, 0, 0.065)),
+        ):
             self.nodes.add(
-                "label", f"/wrench/axis_{name}", name, position=pos, font_screen_scale=0.8
+                "label",
+                f"/wrench/axis_{name}",
+                name,
+                position=pos,
+                font_screen_scale=0.8,
             )
         self.fixed = set(self.nodes.handles)
 
     def clear(self) -> None:
         self.nodes.retire_all("/wrench/", keep=self.fixed)
+
+    def set_scale(self, scale: float) -> None:
+        """Tick the fx and fz axes in newtons for arrows drawn at ``scale`` m per N."""
+        ticks = []
+        for k, d in enumerate((-0.04, -0.02, 0.02, 0.04)):
+            ticks += [[[d, 0, -2e-3], [d, 0, 2e-3]], [[-2e-3, 0, d], [2e-3, 0, d]]]
+            self.nodes.add(
+                "label",
+                f"/wrench/tick_x{k}",
+                f"{d / scale:.2g} N",
+                position=(d, 0, -6e-3),
+                font_screen_scale=0.7,
+            )
+            if d > -0.03:
+                self.nodes.add(
+                    "label",
+                    f"/wrench/tick_z{k}",
+                    f"{d / scale:.2g}",
+                    position=(-9e-3, 0, d),
+                    font_screen_scale=0.7,
+                )
+        self.nodes.add(
+            "line_segments",
+            "/wrench/ticks",
+            np.asarray(ticks, dtype=float),
+            (120, 120, 130),
+            thickness=1.0,
+            thickness_units="screen",
+        )
+        self.fixed = self.fixed | {n for n in self.nodes.handles if "/tick" in n}
 
     @staticmethod
     def _v(w: np.ndarray) -> np.ndarray:

@@ -2,7 +2,8 @@
   // What this page draws, read from the viser client itself: for every scene node (the
   // outermost fiber, in the three.js renderer's React tree, whose props.name is the node's
   // name) the world pose of the first drawn three.js object under it (a mesh, lines or
-  // points: its pose is the node's, viser adds no offset) and whether it is shown.
+  // points: its pose is the node's, viser adds no offset), whether it is shown and its
+  // material's colour (linear RGB, 0-1).
   // Needs the React devtools hook stand-in (scene_hook.js) installed before the page loads.
   function quat(e) {  // rotation part of a column-major 4x4 matrix, scale removed -> wxyz
     const sx = Math.hypot(e[0], e[1], e[2]), sy = Math.hypot(e[4], e[5], e[6]),
@@ -46,7 +47,9 @@
             let shown = true;
             for (let a = o; a; a = a.parent) shown = shown && a.visible;
             const e = o.matrixWorld.elements;
-            out[p.name] = {position: [e[12], e[13], e[14]], wxyz: quat(e), shown};
+            const m = Array.isArray(o.material) ? o.material[0] : o.material;
+            const color = m && m.color ? [m.color.r, m.color.g, m.color.b] : null;
+            out[p.name] = {position: [e[12], e[13], e[14]], wxyz: quat(e), shown, color};
             break;
           }
           if (g.sibling) sub.push(g.sibling);

@@ -125,3 +125,104 @@ def test_stop_and_playback(scene):
     scene.post("stop")  # nothing running: the finished state stays
     time.sleep(0.2)
     assert scene.state()["state"] == "finished"
+
+
+def test_refused_values_revert_and_clamps_show(scene):
+    from server.scene_objects import perimeter
+
+    job = scene.state()["job"]
+    used = scene.scenario.spec.object.mass
+    scene.gui.mass.value = -5.0  # as if typed: the server-side set fires no edit ...
+    scene.post("edit", {"object": {"mass": -0.005}})  # ... the person's edit does
+    time.sleep(0.5)
+    assert "object.mass" in scene.gui.errors.content
+    assert scene.gui.mass.value == pytest.approx(used * 1e3)  # the box shows what is used
+    assert scene.state()["job"] == job  # nothing re-planned
+
+    total = perimeter(scene.scenario.profile) * 1e3
+    scene.gui.position.value = 999.0
+    scene.gui.length.value = 500.0
+    scene.post("pusher_move")
+    st = wait_finished(scene, job)
+    assert "clamped" in scene.gui.errors.content
+    assert scene.gui.position.value <= total + 1e-6
+    assert scene.gui.length.value < 500.0
+    shape = scene.scenario.spec.pushers[scene.gui.selected_index(scene.scenario)]
+    seg = np.asarray(shape.segment)
+    assert np.linalg.norm(seg[1] - seg[0]) * 1e3 == pytest.approx(scene.gui.length.value, abs=0.01)
+    scene.post("load", SCENARIO)
+    wait_finished(scene, st["job"])
+
+
+def test_outcome_in_words_stale_and_the_goal_verdict(scene):
+    from server.scene_objects import GOAL_COLOR, GOAL_REFUSED_COLOR
+
+    st = wait_finished(scene, scene.state()["job"] - 1)
+    assert "plan found" in scene.gui.status.content
+    assert scene.gui.status.content == scene.gui.status_over.content  # over the scene too
+
+    scene.gui.auto.value = False
+    scene.post("edit", {"fingers": {"friction": 0.45}})
+    time.sleep(0.4)
+    assert scene.state()["stale"] is True
+    assert "stale" in scene.gui.status.content
+    scene.gui.auto.value = True
+
+    scene.post("goal_drag", SimpleNamespace(position=(0.2, 0.0, 0.0), wxyz=wxyz(0.0)))
+    st = wait_finished(scene, st["job"])
+    assert st["found"] is False
+    assert "no plan" in scene.gui.status.content
+    assert "does not keep the grasp" in scene.gui.status.content
+    ghost = scene.objects.nodes.get("/goal/ghost")
+    assert tuple(ghost.color) == GOAL_REFUSED_COLOR
+    assert "/goal/reason" in scene.objects.nodes.live()
+
+    scene.post("goal_drag", SimpleNamespace(position=(0.01, 0.0, 0.0), wxyz=wxyz(0.0)))
+    st = wait_finished(scene, st["job"])
+    assert st["found"] is True
+    assert tuple(scene.objects.nodes.get("/goal/ghost").color) == GOAL_COLOR
+    assert "/goal/reason" not in scene.objects.nodes.live()
+
+
+def test_budget_spent_is_said_in_words(scene):
+    job = scene.state()["job"]
+    pushers = scene.scenario.spec.model_dump(mode="json")["pushers"]
+    for p in pushers:
+        p["friction"] = 0.0
+    scene.post("edit", {"pushers": pushers, "planner": {"time_limit": 0.3}})
+    st = wait_finished(scene, job)
+    assert st["found"] is False
+    assert "time budget spent" in scene.gui.status.content
+    assert "no stable path" in scene.gui.status.content
+    assert tuple(scene.objects.nodes.get("/goal/ghost").color) != (60, 200, 90)
+    scene.post("load", SCENARIO)
+    wait_finished(scene, st["job"])
+
+
+def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
+    job = scene.state()["job"]
+    scene.gui.start_x.value = 3.0
+    scene.post("start_fields")
+    st = wait_finished(scene, job)
+    assert scene.scenario.spec.start[0] == pytest.approx(0.003)
+    assert "holds the object" in scene.gui.hold.content
+    assert st["hold"]["start"] > 0
+
+    # 5 kg: 2 mu F = 9 N cannot carry 49 N
+    scene.post("edit", {"object": {"mass": 5.0}})
+    st = wait_finished(scene, st["job"])
+    assert "cannot hold" in scene.gui.hold.content
+    assert st["hold"]["start"] < 0
+    assert "cannot hold" in scene.gui.status.content
+    scene.post("load", SCENARIO)
+    wait_finished(scene, st["job"])
+
+
+def test_replay_html_is_one_offline_file(scene):
+    from server.replay_html import replay_html
+
+    st = wait_finished(scene, scene.state()["job"] - 1)
+    assert st["found"]
+    html = replay_html(scene.plan)
+    assert html.startswith("<!doctype html>") and "__VISER_EMBED_DATA__" in html
+    assert "http://" not in html.split("__VISER_EMBED_DATA__")[1][:200]

@@ -10,20 +10,14 @@ is read from the viser client itself (``scene_probe.js``: the three.js objects i
 
 from __future__ import annotations
 
-import re
 import time
-from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 from conftest import serve_process
+from scene_support import choose, drawn, mismatches, open_page, settled, state, type_into
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
-
-HERE = Path(__file__).resolve().parent
-PROBE = (HERE / "scene_probe.js").read_text()
-HOOK = HERE / "scene_hook.js"
 
 
 @pytest.fixture(scope="module")
@@ -39,85 +33,6 @@ def low_friction_scene(tmp_path_factory):
     server.stop()
 
 
-def state(server, nodes: bool = False) -> dict:
-    r = httpx.get(f"{server.url}/scene/state", params={"nodes": nodes}, timeout=20)
-    r.raise_for_status()
-    return r.json()
-
-
-def settled(server, after_job: int, timeout: float = 60.0) -> dict:
-    """Wait for a plan newer than ``after_job`` to end and its playback to stop."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        st = state(server)
-        if st["job"] > after_job and st["state"] in ("finished", "stopped", "error"):
-            if not st["playing"]:
-                return st
-        time.sleep(0.1)
-    raise AssertionError(f"no settled plan after job {after_job}: {state(server)}")
-
-
-def open_page(browser, server):
-    # small pages: three software-rendered pages on two busy cores
-    page = browser.new_page(viewport={"width": 900, "height": 560})
-    page.add_init_script(path=str(HOOK))
-    page.goto(server.url + "/scene/")
-    page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=120_000)
-    return page
-
-
-def _mul(a, b):
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
-
-
-def drawn(page) -> dict[str, dict]:
-    """World poses the page draws, in viser's world frame (the client renders viser's
-    world under a root turned to its +z-up convention: undo it with /WorldAxes' pose)."""
-    raw = page.evaluate(PROBE)
-    ref = raw["/WorldAxes"]
-    q0 = np.asarray(ref["wxyz"])
-    q0_inv = q0 * np.array([1, -1, -1, -1])
-    p0 = np.asarray(ref["position"])
-    out = {}
-    for name, node in raw.items():
-        q = _mul(q0_inv, node["wxyz"])
-        p = _mul(_mul(q0_inv, (0.0, *(np.asarray(node["position"]) - p0))), q0)[1:]
-        out[name] = {"position": p, "wxyz": q if q[0] >= 0 else -q, "shown": node["shown"]}
-    return out
-
-
-def mismatches(server_nodes: dict, page_nodes: dict) -> list[str]:
-    bad = []
-    for name, want in server_nodes.items():
-        got = page_nodes.get(name)
-        if not want["shown"]:
-            if got is not None and got["shown"]:
-                bad.append(f"{name}: drawn but the server hides it")
-            continue
-        if got is None or not got["shown"]:
-            bad.append(f"{name}: not drawn")
-            continue
-        dp = np.linalg.norm(np.asarray(want["position"]) - got["position"])
-        dq = 1 - abs(float(np.dot(want["wxyz"], got["wxyz"])))
-        if dp > 1e-5 or dq > 1e-6:
-            bad.append(
-                f"{name}: at {np.round(got['position'] * 1e3, 2)} mm "
-                f"{np.round(got['wxyz'], 3)}, server "
-                f"{np.round(np.asarray(want['position']) * 1e3, 2)} mm "
-                f"{np.round(want['wxyz'], 3)}"
-            )
-    return bad
-
-
 def assert_pages_match(server, pages, timeout: float = 15.0) -> dict:
     """Every page draws every node where the server has it (allowing messages in flight)."""
     deadline = time.monotonic() + timeout
@@ -131,29 +46,11 @@ def assert_pages_match(server, pages, timeout: float = 15.0) -> dict:
         time.sleep(0.5)
 
 
-def gui_input(page, label: str):
-    """The text box of the GUI control labelled ``label`` (number inputs and sliders)."""
-    return page.locator(
-        f"xpath=//label[normalize-space()='{label}']"
-        "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input[@type='text']"
-    ).first
-
-
-def type_into(page, label: str, value: str) -> None:
-    box = gui_input(page, label)
-    box.fill(value)
-    box.press("Enter")
-
-
-def choose(page, label: str, option: str) -> None:
-    page.get_by_role("combobox", name=label).click()
-    page.get_by_role("option", name=option, exact=True).click()
-
-
 def test_open_pages_draw_what_the_server_holds(browser, low_friction_scene):
     server = low_friction_scene
     st = settled(server, 0)
-    editor, watcher = open_page(browser, server), open_page(browser, server)
+    url = server.url + "/scene/"
+    editor, watcher = open_page(browser, url), open_page(browser, url)
     nodes = assert_pages_match(server, [editor, watcher])
     assert "/object/body" in nodes and "/object/pushers/2/body" in nodes
 
@@ -183,7 +80,7 @@ def test_open_pages_draw_what_the_server_holds(browser, low_friction_scene):
     # 4. A pusher added.
     st = edit(lambda: editor.get_by_role("button", name="Add", exact=True).click())
     assert len(st["scenario"]["pushers"]) == 4
-    late = open_page(browser, server)
+    late = open_page(browser, url)
     nodes = assert_pages_match(server, [editor, watcher, late])
     assert nodes["/object/pushers/3/body"]["shown"]
     for page in (editor, watcher, late):
