@@ -1,16 +1,27 @@
-"""Time from a slider change in the live scene to the re-planned scene, per built-in.
+"""Edit -> new plan shown in the page: the live scene's latency, per built-in.
 
-    .venv/bin/python benchmarks/scene_latency.py [SCENARIO ...]
+    .venv/bin/python benchmarks/scene_latency.py [--edits N] [--code DIR ...] [SCENARIO ...]
 
-Starts ``prepush serve`` on a free loopback port for each scenario, opens the scene in
-headless Debian Chromium (Playwright, ``/usr/bin/chromium`` or ``PREPUSH_CHROMIUM``), nudges
-the finger-friction slider four times and reports medians of: the planning time, the
-server's edit-to-scene latency (``/scene/state``; includes the 150 ms debounce) and the
-browser's key-press-to-stats-panel time.
+For each scenario and each code tree (``--code DIR``: a checkout whose ``planner`` and
+``server`` packages the server imports, via PYTHONPATH; default: this one), starts
+``prepush serve`` on a free loopback port, opens the scene in headless Debian Chromium
+(Playwright, ``/usr/bin/chromium`` or ``PREPUSH_CHROMIUM``; HDRI off), nudges the
+finger-friction slider N times (default 12, alternating up and down) and reports the
+median and 90th percentile of:
+
+- ``plan``: the planner's own time;
+- ``server``: the scene's edit-to-re-planned-scene time (``/scene/state``'s ``latency_s``,
+  the 0.15 s debounce included);
+- ``page``: key press to the page showing the new plan (its stats name the new job).
+
+Code trees run one after the other per scenario, so their figures are side by side on
+the same machine load. To compare against an older commit:
+``git archive COMMIT | tar -x -C /tmp/before`` and ``--code /tmp/before --code .``.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import statistics
 import sys
@@ -19,32 +30,43 @@ from pathlib import Path
 from tempfile import TemporaryDirectory
 
 import httpx
+import numpy as np
 from playwright.sync_api import sync_playwright
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from conftest import CHROMIUM_FLAGS, serve_process
 
-from planner.scenario import builtin_names
+ROOT = Path(__file__).resolve().parent.parent
+
+DEFAULT = ["square-prism-offset-low-friction", "square-prism-pivot", "t-shape"]
+SLIDER = (
+    "xpath=//label[normalize-space()='Finger friction μ']"
+    "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//*[@role='slider']"
+)
 
 
-def measure(browser, name: str, folder: Path, nudges: int = 4) -> list[dict]:
-    env = {"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"}
-    srv = serve_process(folder / f"{name}.db", scene=True, scenario=name, env=env)
+def measure(browser, name: str, code: Path, folder: Path, edits: int) -> list[dict]:
+    env = {
+        "PREPUSH_SCENE_ENVMAP": "0",
+        "PREPUSH_WORKERS": "1",
+        "PYTHONPATH": str(code.resolve()),
+    }
+    db = folder / f"{name}-{time.monotonic_ns()}.db"
+    srv = serve_process(db, scene=True, scenario=name, env=env)
     try:
 
         def state() -> dict:
-            return httpx.get(srv.url + "/scene/state").json()
+            return httpx.get(srv.url + "/scene/state", timeout=30).json()
 
         t = time.time()
         while state()["state"] != "finished" and time.time() - t < 60:
             time.sleep(0.05)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(srv.url + "/scene/")
-        page.wait_for_selector("canvas")
-        page.wait_for_function("() => /finished/.test(document.body.innerText)", timeout=60000)
-        slider = page.get_by_role("slider").first
+        page.wait_for_function("() => /finished/.test(document.body.innerText)", timeout=90000)
+        slider = page.locator(SLIDER).first
         rows = []
-        for k in range(nudges):
+        for k in range(edits):
             job0 = state()["job"]
             t0 = time.perf_counter()
             slider.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
@@ -55,16 +77,15 @@ def measure(browser, name: str, folder: Path, nudges: int = 4) -> list[dict]:
                     break
                 time.sleep(0.01)
             page.wait_for_function(
-                f"() => /job {s['job']}\\b/.test(document.body.innerText)"
-                " && /finished/.test(document.body.innerText)",
+                f"() => /finished[^\\n]*job {s['job']}\\b/.test(document.body.innerText)",
                 timeout=60000,
                 polling=20,
             )
             rows.append(
                 {
-                    "plan_s": s["planning_time_s"],
-                    "server_s": s["latency_s"],
-                    "browser_s": time.perf_counter() - t0,
+                    "plan": s["planning_time_s"],
+                    "server": s["latency_s"],
+                    "page": time.perf_counter() - t0,
                 }
             )
             time.sleep(0.5)
@@ -75,23 +96,35 @@ def measure(browser, name: str, folder: Path, nudges: int = 4) -> list[dict]:
 
 
 def main() -> None:
-    names = sys.argv[1:] or builtin_names()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenarios", nargs="*", default=DEFAULT)
+    ap.add_argument("--edits", type=int, default=12)
+    ap.add_argument("--code", action="append", type=Path, help="code tree (repeatable)")
+    args = ap.parse_args()
+    codes = args.code or [ROOT]
     chromium = os.environ.get("PREPUSH_CHROMIUM", "/usr/bin/chromium")
+    print(f"load average {os.getloadavg()[0]:.1f}; {args.edits} edits each; ms", flush=True)
+    print(
+        f"{'scenario':34s} {'code':>14s} "
+        + " ".join(f"{k:>15s}" for k in ("plan p50/p90", "server p50/p90", "page p50/p90"))
+    )
     with sync_playwright() as p, TemporaryDirectory() as tmp:
         browser = p.chromium.launch(
             executable_path=chromium, headless=True, args=list(CHROMIUM_FLAGS)
         )
-        for name in names:
-            rows = measure(browser, name, Path(tmp))
+        for name in args.scenarios:
+            for code in codes:
+                rows = measure(browser, name, code, Path(tmp), args.edits)
 
-            def med(key: str, rows: list[dict] = rows) -> float:
-                return statistics.median(r[key] for r in rows) * 1e3
+                def stat(key: str, rows: list[dict] = rows) -> str:
+                    v = np.asarray([r[key] for r in rows]) * 1e3
+                    return f"{statistics.median(v):7.0f}/{np.percentile(v, 90):<7.0f}"
 
-            print(
-                f"{name:36s} plan {med('plan_s'):7.1f} ms  server edit->scene "
-                f"{med('server_s'):7.1f} ms  browser key->stats {med('browser_s'):7.1f} ms",
-                flush=True,
-            )
+                print(
+                    f"{name:34s} {code.resolve().name[-14:]:>14s} "
+                    + " ".join(stat(k) for k in ("plan", "server", "page")),
+                    flush=True,
+                )
         browser.close()
 
 

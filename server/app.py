@@ -528,8 +528,11 @@ def _api_router() -> APIRouter:
 
     @api.get(
         "/plans/{job_id}/replay.html",
-        response_class=HTMLResponse,
-        responses={409: {"model": ErrorResponse, "description": "No plan yet."}},
+        responses={
+            200: {"content": {"text/html": {}}, "description": "One offline HTML file."},
+            404: {"model": ErrorResponse, "description": "No such job."},
+            409: {"model": ErrorResponse, "description": "No plan yet."},
+        },
         tags=["plans"],
     )
     async def get_plan_replay(job_id: _JOB_ID, request: Request) -> Response:

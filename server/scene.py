@@ -48,6 +48,7 @@ from server.scene_objects import (
     GRAVITY_COLOR,
     NET_FRICTION_COLOR,
     PhysicalScene,
+    free_edge_position,
     perimeter,
     place_on_boundary,
     pusher_color,
@@ -493,11 +494,12 @@ class LiveScene:
             k = len(pushers) + 1
             while f"pusher{k}" in names:
                 k += 1
-            geom = place_on_boundary(
-                self.scenario.profile,
-                self.gui.position.value / 1e3,
-                max(self.gui.length.value, 0.0) / 1e3,
-            )
+            length = max(self.gui.length.value, 0.0) / 1e3
+            geom = place_on_boundary(self.scenario.profile, self.gui.position.value / 1e3, length)
+            if any(_same_geometry(geom, p) for p in pushers):
+                # the fields show the selected pusher: not on top of it, on a free edge
+                s_free = free_edge_position(self.scenario.profile, pusher_shapes(self.scenario))
+                geom = place_on_boundary(self.scenario.profile, s_free, length)
             pushers.append({"name": f"pusher{k}", "friction": 0.5, **geom})
             if self._apply({"pushers": pushers}, rebuild=False):
                 self._show_scenario(self.scenario, selected=len(pushers) - 1)
@@ -893,6 +895,13 @@ class LiveScene:
         self.objects.show_forces(
             scenario, np.asarray(arrows, dtype=np.float32), colors, pts[check.sticking]
         )
+
+
+def _same_geometry(geom: dict, pusher: dict) -> bool:
+    for key in ("segment", "point"):
+        if key in geom and pusher.get(key) is not None:
+            return bool(np.allclose(np.asarray(geom[key]), np.asarray(pusher[key]), atol=1e-6))
+    return False
 
 
 def _application_point(points: np.ndarray, com: np.ndarray, f: np.ndarray, ty: float):

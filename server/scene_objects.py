@@ -203,6 +203,21 @@ def arc_position(profile: np.ndarray, point: np.ndarray) -> float:
     return best_s
 
 
+def free_edge_position(profile: np.ndarray, shapes: list) -> float:
+    """Arc length of the edge midpoint farthest along the boundary from every pusher."""
+    total = perimeter(profile)
+    taken = [arc_position(profile, sh.center) for sh in shapes]
+    best, best_s, s = -1.0, 0.0, 0.0
+    for i in range(len(profile)):
+        edge = float(np.linalg.norm(profile[(i + 1) % len(profile)] - profile[i]))
+        mid = s + edge / 2
+        gap = min((min(abs(mid - t), total - abs(mid - t)) for t in taken), default=total)
+        if gap > best:
+            best, best_s = gap, mid
+        s += edge
+    return best_s
+
+
 def place_on_boundary(profile: np.ndarray, s: float, length: float) -> dict:
     """A pusher geometry (``segment`` or ``point``) centred at arc length ``s`` along the
     CCW boundary, kept on one edge (shortened to fit the edge when it is too long)."""

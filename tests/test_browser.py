@@ -65,8 +65,11 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     # A late joiner sees the current state: the start-up plan is in the stats panel.
     page.get_by_text(re.compile(r"finished — plan found · job \d+")).wait_for(timeout=30_000)
 
-    # The first slider of the panel is the finger friction (Grasp folder).
-    slider = page.get_by_role("slider").first
+    # The finger-friction slider (Grasp folder), found by its label.
+    slider = page.locator(
+        "xpath=//label[normalize-space()='Finger friction μ']"
+        "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//*[@role='slider']"
+    ).first
     assert slider.get_attribute("aria-valuemax") == "1.5"
     before = _state(scene_server)
     mu = before["scenario"]["finger_friction"]

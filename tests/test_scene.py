@@ -226,3 +226,17 @@ def test_replay_html_is_one_offline_file(scene):
     html = replay_html(scene.plan)
     assert html.startswith("<!doctype html>") and "__VISER_EMBED_DATA__" in html
     assert "http://" not in html.split("__VISER_EMBED_DATA__")[1][:200]
+
+
+def test_add_does_not_put_the_new_pusher_on_the_selected_one(scene):
+    job = scene.state()["job"]
+    scene.post("select", None)  # the fields show the selected pusher's place
+    time.sleep(0.3)
+    before = [p.model_dump(mode="json") for p in scene.scenario.spec.pushers]
+    scene.post("pusher_button", "Add")
+    st = wait_finished(scene, job)
+    new = scene.scenario.spec.pushers[-1].model_dump(mode="json")
+    geometry = [(p.get("segment"), p.get("point")) for p in before]
+    assert (new.get("segment"), new.get("point")) not in geometry
+    scene.post("load", SCENARIO)
+    wait_finished(scene, st["job"])
