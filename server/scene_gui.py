@@ -210,7 +210,8 @@ class SceneGui:
                     },
                 ),
                 title="active pusher's friction margin (%), finger points",
-                scales={"x": {"time": False}},
+                # a fixed y range: uPlot's auto range fails on the mostly-NaN 'now' series
+                scales={"x": {"time": False}, "y": {"auto": False, "range": [-100, 100]}},
                 axes=({"label": "step"}, {"label": "% / points"}),
                 aspect=1.8,
                 visible=False,

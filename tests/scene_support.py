@@ -42,7 +42,9 @@ def open_page(browser, url: str, width: int = 900, height: int = 560):
     page = browser.new_page(viewport={"width": width, "height": height})
     page.add_init_script(path=str(HOOK))
     page.goto(url)
-    page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=120_000)
+    # the stats table's line (the status line also sits in the Outcome window, which a
+    # narrow page may show collapsed)
+    page.get_by_text(re.compile(r"— (plan found|no plan) · job \d+")).wait_for(timeout=120_000)
     return page
 
 

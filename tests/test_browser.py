@@ -61,7 +61,7 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     page.goto(scene_server.url + "/")
     page.get_by_role("link", name=re.compile("Live 3D scene")).click()
     page.wait_for_url("**/scene/")
-    page.wait_for_selector("canvas", timeout=30_000)
+    page.wait_for_selector("canvas >> visible=true", timeout=30_000)
     # A late joiner sees the current state: the start-up plan is in the stats panel.
     page.get_by_text(re.compile(r"finished — plan found · job \d+")).wait_for(timeout=30_000)
 
@@ -88,7 +88,9 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     # A second browser watching at the same time sees the same plan.
     other = browser.new_page(viewport={"width": 800, "height": 600})
     other.goto(scene_server.url + "/scene/")
-    other.get_by_text(re.compile(rf"· job {planned['job']}\b")).wait_for(timeout=30_000)
+    other.get_by_text(re.compile(rf"— plan found · job {planned['job']}\b")).wait_for(
+        timeout=30_000
+    )
     assert _state(scene_server)["clients"] == 2
     other.close()
 
@@ -105,7 +107,7 @@ def test_the_printed_scene_address_opens_the_scene(browser, scene_server):
     assert printed == [f"{scene_server.url}/scene/"], scene_server.log()[-2000:]
     page = browser.new_page(viewport={"width": 800, "height": 600})
     assert page.goto(printed[0]).status == 200
-    page.wait_for_selector("canvas", timeout=30_000)
-    page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=30_000)
+    page.wait_for_selector("canvas >> visible=true", timeout=30_000)
+    page.get_by_text(re.compile(r"— (plan found|no plan) · job \d+")).wait_for(timeout=30_000)
     assert _state(scene_server)["scenario"]["name"] == SCENARIO
     page.close()

@@ -30,7 +30,7 @@ def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server
     part.write_bytes(stl(trimesh.creation.box((80.0, 25.0, 40.0))))  # mm, the GUI's default
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     page.goto(scene_server.url + "/scene/")
-    page.wait_for_selector("canvas", timeout=30_000)
+    page.wait_for_selector("canvas >> visible=true", timeout=30_000)
     page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=30_000)
     before = _state(scene_server)["job"]
 
@@ -47,7 +47,9 @@ def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server
     assert st["scenario"]["drawn"] == {"from": "mesh", "faces": 12}
     assert st["scenario"]["mass"] == pytest.approx(1000 * 0.08 * 0.025 * 0.04)
     assert st["found"] is True
-    page.get_by_text(re.compile(rf"· job {st['job']}\b")).wait_for(timeout=30_000)
+    page.get_by_text(re.compile(rf"— (plan found|no plan) · job {st['job']}\b")).wait_for(
+        timeout=30_000
+    )
     page.get_by_text("mesh block.stl: 12 triangles").wait_for(timeout=10_000)
 
     ARTIFACTS.mkdir(exist_ok=True)
