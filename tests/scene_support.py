@@ -17,6 +17,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 PROBE = (HERE / "scene_probe.js").read_text()
 HOOK = HERE / "scene_hook.js"
+VISIBLE_CANVAS = "() => [...document.querySelectorAll('canvas')].some(c => c.width > 0)"
+"""The 3D view is up (the first canvas in the page may be a hidden plot's)."""
 
 
 def state(server, nodes: bool = False) -> dict:

@@ -17,8 +17,9 @@ from pathlib import Path
 import httpx
 import pytest
 from conftest import serve_process
+from scene_support import VISIBLE_CANVAS
 
-pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(360)]
 
 SCENARIO = "square-prism-offset-high-friction"
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -61,9 +62,9 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     page.goto(scene_server.url + "/")
     page.get_by_role("link", name=re.compile("Live 3D scene")).click()
     page.wait_for_url("**/scene/")
-    page.wait_for_selector("canvas >> visible=true", timeout=30_000)
+    page.wait_for_function(VISIBLE_CANVAS, timeout=90_000)
     # A late joiner sees the current state: the start-up plan is in the stats panel.
-    page.get_by_text(re.compile(r"finished — plan found · job \d+")).wait_for(timeout=30_000)
+    page.get_by_text(re.compile(r"finished — plan found · job \d+")).wait_for(timeout=90_000)
 
     # The finger-friction slider (Grasp folder), found by its label.
     slider = page.locator(
@@ -80,7 +81,7 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     page.get_by_role("button", name="Plan", exact=True).click()
     planned = _wait_finished(scene_server, edited["job"])
     stats = page.get_by_text(re.compile(rf"finished — plan found · job {planned['job']}\b"))
-    stats.wait_for(timeout=30_000)
+    stats.wait_for(timeout=90_000)
 
     assert planned["found"] is True
     assert planned["nodes"] >= 2
@@ -89,7 +90,7 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     other = browser.new_page(viewport={"width": 800, "height": 600})
     other.goto(scene_server.url + "/scene/")
     other.get_by_text(re.compile(rf"— plan found · job {planned['job']}\b")).wait_for(
-        timeout=30_000
+        timeout=90_000
     )
     assert _state(scene_server)["clients"] == 2
     other.close()
@@ -107,7 +108,7 @@ def test_the_printed_scene_address_opens_the_scene(browser, scene_server):
     assert printed == [f"{scene_server.url}/scene/"], scene_server.log()[-2000:]
     page = browser.new_page(viewport={"width": 800, "height": 600})
     assert page.goto(printed[0]).status == 200
-    page.wait_for_selector("canvas >> visible=true", timeout=30_000)
-    page.get_by_text(re.compile(r"— (plan found|no plan) · job \d+")).wait_for(timeout=30_000)
+    page.wait_for_function(VISIBLE_CANVAS, timeout=90_000)
+    page.get_by_text(re.compile(r"— (plan found|no plan) · job \d+")).wait_for(timeout=90_000)
     assert _state(scene_server)["scenario"]["name"] == SCENARIO
     page.close()

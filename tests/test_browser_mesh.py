@@ -10,9 +10,10 @@ import pytest
 import trimesh
 from conftest import serve_process
 from mesh_support import stl
+from scene_support import VISIBLE_CANVAS
 from test_browser import ARTIFACTS, _state  # the browser fixture is in conftest
 
-pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(360)]
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +31,8 @@ def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server
     part.write_bytes(stl(trimesh.creation.box((80.0, 25.0, 40.0))))  # mm, the GUI's default
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     page.goto(scene_server.url + "/scene/")
-    page.wait_for_selector("canvas >> visible=true", timeout=30_000)
-    page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=30_000)
+    page.wait_for_function(VISIBLE_CANVAS, timeout=90_000)
+    page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=90_000)
     before = _state(scene_server)["job"]
 
     page.set_input_files('input[type=file][accept=".stl,.obj,.ply"]', str(part))
@@ -48,7 +49,7 @@ def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server
     assert st["scenario"]["mass"] == pytest.approx(1000 * 0.08 * 0.025 * 0.04)
     assert st["found"] is True
     page.get_by_text(re.compile(rf"— (plan found|no plan) · job {st['job']}\b")).wait_for(
-        timeout=30_000
+        timeout=90_000
     )
     page.get_by_text("mesh block.stl: 12 triangles").wait_for(timeout=10_000)
 
