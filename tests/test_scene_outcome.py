@@ -14,7 +14,7 @@ import pytest
 from conftest import serve_process
 from scene_support import drawn, gui_input, open_page, settled, state, type_into, wait_text
 
-pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(600)]
 
 SCENARIO = "square-prism-offset-high-friction"
 

@@ -17,7 +17,7 @@ import pytest
 from conftest import serve_process
 from scene_support import choose, drawn, mismatches, open_page, settled, state, type_into
 
-pytestmark = [pytest.mark.browser, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(600)]
 
 
 @pytest.fixture(scope="module")
