@@ -155,9 +155,9 @@ def test_refused_values_revert_and_clamps_show(scene):
 
 
 def test_outcome_in_words_stale_and_the_goal_verdict(scene):
-    from server.scene_objects import GOAL_COLOR, GOAL_REFUSED_COLOR
+    from server.scene_objects import GOAL_COLOR
 
-    st = wait_finished(scene, scene.state()["job"] - 1)
+    wait_finished(scene, scene.state()["job"] - 1)
     assert "plan found" in scene.gui.status.content
     assert scene.gui.status.content == scene.gui.status_over.content  # over the scene too
 
@@ -168,20 +168,14 @@ def test_outcome_in_words_stale_and_the_goal_verdict(scene):
     assert "stale" in scene.gui.status.content
     scene.gui.auto.value = True
 
-    scene.post("goal_drag", SimpleNamespace(position=(0.2, 0.0, 0.0), wxyz=wxyz(0.0)))
-    st = wait_finished(scene, st["job"])
-    assert st["found"] is False
-    assert "no plan" in scene.gui.status.content
-    assert "does not keep the grasp" in scene.gui.status.content
-    ghost = scene.objects.nodes.get("/goal/ghost")
-    assert tuple(ghost.color) == GOAL_REFUSED_COLOR
-    assert "/goal/reason" in scene.objects.nodes.live()
-
-    scene.post("goal_drag", SimpleNamespace(position=(0.01, 0.0, 0.0), wxyz=wxyz(0.0)))
-    st = wait_finished(scene, st["job"])
-    assert st["found"] is True
+    # a goal off the grasp is refused by the scenario's validation: said, and put back
+    goal = list(scene.scenario.goal)
+    scene.post("goal_drag", SimpleNamespace(position=(0.06, 0.0, 0.0), wxyz=wxyz(0.0)))
+    time.sleep(0.5)
+    assert "goal" in scene.gui.errors.content and "off the object" in scene.gui.errors.content
+    assert list(scene.scenario.goal) == pytest.approx(goal)
+    assert scene.gui.goal_x.value == pytest.approx(goal[0] * 1e3)
     assert tuple(scene.objects.nodes.get("/goal/ghost").color) == GOAL_COLOR
-    assert "/goal/reason" not in scene.objects.nodes.live()
 
 
 def test_budget_spent_is_said_in_words(scene):
@@ -192,8 +186,9 @@ def test_budget_spent_is_said_in_words(scene):
     scene.post("edit", {"pushers": pushers, "planner": {"time_limit": 0.3}})
     st = wait_finished(scene, job)
     assert st["found"] is False
-    assert "time budget spent" in scene.gui.status.content
-    assert "no stable path" in scene.gui.status.content
+    # the planner's own reason (what blocked the search), shown in words
+    assert "no plan" in scene.gui.status.content
+    assert "time" in scene.gui.status.content
     assert tuple(scene.objects.nodes.get("/goal/ghost").color) != (60, 200, 90)
     scene.post("load", SCENARIO)
     wait_finished(scene, st["job"])
