@@ -28,7 +28,7 @@ from pydantic import (
 )
 
 from planner.mechanics import geometry
-from planner.mechanics.grasp_hold import grasp_hold
+from planner.mechanics.grasp_hold import GraspHold, grasp_hold
 from planner.mechanics.limit_surface import patch_limit_surface
 
 GRAVITY = 9.81
@@ -350,6 +350,23 @@ def patch_on_profile(
     return polygon.contains(centre) & (polygon.clearance(centre) >= radius)
 
 
+def rest_hold(spec: ScenarioSpec, q: np.ndarray, profile_ccw: np.ndarray) -> GraspHold:
+    """The grasp-alone hold at pose q (3,): the finger patch's limit surface (the exact disc
+    unless the ellipsoid is chosen) against the weight. The scenario's validation and the
+    scene's hold verdict both ask this; ``StablePushModel.grasp_hold`` (``prepush check``, the
+    planner's rest test) builds the same surface (a test holds them equal)."""
+    f = spec.fingers
+    com = (
+        np.asarray(spec.object.com, dtype=float)
+        if spec.object.com is not None
+        else geometry.centroid(profile_ccw)
+    )
+    model = "ellipsoid" if f.model == "ellipsoid" else "disc"
+    surface = patch_limit_surface(f.radius, f.grip_force, f.friction, model)
+    weight = spec.object.mass * spec.gravity
+    return grasp_hold(surface, q, com, np.asarray(f.center, dtype=float), weight)
+
+
 def rest_pose_problems(
     spec: ScenarioSpec, q: np.ndarray, profile_ccw: np.ndarray
 ) -> list[tuple[str, str]]:
@@ -382,18 +399,12 @@ def rest_pose_problems(
                 f"planner.grasp_clearance asks for {p.grasp_clearance * 1e3:.2f} mm",
             )
         )
-    com = (
-        np.asarray(spec.object.com, dtype=float)
-        if spec.object.com is not None
-        else geometry.centroid(profile_ccw)
-    )
-    model = "ellipsoid" if f.model == "ellipsoid" else "disc"
-    surface = patch_limit_surface(f.radius, f.grip_force, f.friction, model)
-    weight = spec.object.mass * spec.gravity
-    hold = grasp_hold(surface, q, com, np.asarray(f.center, dtype=float), weight)
+    hold = rest_hold(spec, q, profile_ccw)
     if p.hold_margin is not None and hold.margin < p.hold_margin:
         # The gauge is linear in 1 / mu: with unit friction it is the friction needed (also
         # when the fingers have none, where the margin is -1).
+        model = "ellipsoid" if f.model == "ellipsoid" else "disc"
+        surface = patch_limit_surface(f.radius, f.grip_force, f.friction, model)
         needed = float(patch_limit_surface(f.radius, f.grip_force, 1.0, model).gauge(hold.wrench))
         _, fz, ty = hold.wrench
         out.append(

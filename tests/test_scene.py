@@ -36,6 +36,11 @@ def wait_finished(scene, after: int, timeout: float = 30.0) -> dict:
     raise AssertionError(f"no plan after job {after}: {scene.state()}")
 
 
+def settled(scene) -> dict:
+    """The current plan's end (the scene's first plan included): each test starts there."""
+    return wait_finished(scene, scene.state()["job"] - 1)
+
+
 def test_geometry_helpers():
     profile = np.array([[-0.05, -0.0125], [0.05, -0.0125], [0.05, 0.0125], [-0.05, 0.0125]])
     mesh = prism_mesh(profile, 0.025)
@@ -49,6 +54,27 @@ def test_geometry_helpers():
     seg = place_on_boundary(profile, 0.005, 0.01)["segment"]
     assert seg == [[-0.05, -0.0125], [-0.04, -0.0125]]
     assert "point" in place_on_boundary(profile, 0.1 + 0.0125, 0.0)
+
+
+@pytest.mark.parametrize("name", ["square-prism-offset-low-friction", "square-prism-pivot"])
+def test_hold_verdict_is_the_validations(name):
+    """The scene's hold margin (rest_hold) is the one `prepush check` and the planner's rest
+    test compute (StablePushModel.grasp_hold), and a pose validation accepts holds with at
+    least planner.hold_margin."""
+    from planner.mechanics.stable_push import StablePushModel
+    from planner.scenario import load_scenario, rest_hold, rest_pose_problems
+
+    s = load_scenario(name)
+    model = StablePushModel(s)
+    near_goal = np.asarray(s.goal) + np.array([0.002, -0.001, 0.05])
+    for q in (s.start, s.goal, near_goal):
+        q = np.asarray(q, dtype=float)
+        ours = rest_hold(s.spec, q, s.profile)
+        assert ours.margin == pytest.approx(model.grasp_hold(q).margin, abs=1e-12)
+        assert ours.margin == pytest.approx(model.check(q, [1e-4, 0, 0]).hold.margin, abs=1e-12)
+        refused = any(k == "hold" for k, _ in rest_pose_problems(s.spec, q, s.profile))
+        assert refused == (ours.margin < s.spec.planner.hold_margin)
+    assert rest_hold(s.spec, np.asarray(s.goal), s.profile).margin >= s.spec.planner.hold_margin
 
 
 def test_edits_replan_and_bad_input_is_refused(scene):
@@ -76,7 +102,7 @@ def test_edits_replan_and_bad_input_is_refused(scene):
 
 
 def test_pushers_goal_and_upload(scene):
-    job = scene.state()["job"]
+    job = settled(scene)["job"]
     scene.post("pusher_edit", (0, {"friction": 0.8}))
     st = wait_finished(scene, job)
     assert st["scenario"]["pushers"][0]["friction"] == 0.8
@@ -114,7 +140,7 @@ def test_pushers_goal_and_upload(scene):
 
 
 def test_stop_and_playback(scene):
-    job = scene.state()["job"]
+    job = settled(scene)["job"]
     scene.post("plan")
     st = wait_finished(scene, job)
     assert st["found"] and len(scene.poses) >= 2
@@ -130,7 +156,7 @@ def test_stop_and_playback(scene):
 def test_refused_values_revert_and_clamps_show(scene):
     from server.scene_objects import perimeter
 
-    job = scene.state()["job"]
+    job = settled(scene)["job"]
     used = scene.scenario.spec.object.mass
     scene.gui.mass.value = -5.0  # as if typed: the server-side set fires no edit ...
     scene.post("edit", {"object": {"mass": -0.005}})  # ... the person's edit does
@@ -155,18 +181,28 @@ def test_refused_values_revert_and_clamps_show(scene):
 
 
 def test_outcome_in_words_stale_and_the_goal_verdict(scene):
-    from server.scene_objects import GOAL_COLOR
+    from server.scene_objects import GOAL_COLOR, GOAL_REFUSED_COLOR
 
-    wait_finished(scene, scene.state()["job"] - 1)
+    job = settled(scene)["job"]
     assert "plan found" in scene.gui.status.content
     assert scene.gui.status.content == scene.gui.status_over.content  # over the scene too
 
+    # Re-planning off: an accepted edit leaves the shown outcome stale, said so, no re-plan.
+    # (An edit the scenario's validation refuses changes nothing, so nothing goes stale.)
     scene.gui.auto.value = False
-    scene.post("edit", {"fingers": {"friction": 0.45}})
-    time.sleep(0.4)
-    assert scene.state()["stale"] is True
-    assert "stale" in scene.gui.status.content
-    scene.gui.auto.value = True
+    try:
+        scene.post("edit", {"planner": {"seed": 7}})
+        time.sleep(0.4)
+        st = scene.state()
+        assert st["scenario"] and scene.scenario.spec.planner.seed == 7
+        assert st["stale"] is True and st["job"] == job
+        assert "stale" in scene.gui.status.content
+        assert "plan found" in scene.gui.status.content  # the old outcome, marked stale
+    finally:
+        scene.gui.auto.value = True
+    scene.post("plan")
+    st = wait_finished(scene, job)
+    assert st["stale"] is False and "stale" not in scene.gui.status.content
 
     # a goal off the grasp is refused by the scenario's validation: said, and put back
     goal = list(scene.scenario.goal)
@@ -175,11 +211,26 @@ def test_outcome_in_words_stale_and_the_goal_verdict(scene):
     assert "goal" in scene.gui.errors.content and "off the object" in scene.gui.errors.content
     assert list(scene.scenario.goal) == pytest.approx(goal)
     assert scene.gui.goal_x.value == pytest.approx(goal[0] * 1e3)
-    assert tuple(scene.objects.nodes.get("/goal/ghost").color) == GOAL_COLOR
+    assert tuple(scene.objects.nodes.get("/goal/ghost").color) == GOAL_COLOR  # in use
+    # ... and a red ghost where it was asked for, with the reason, said in the status line
+    red = scene.objects.nodes.get("/goal_refused/ghost")
+    assert red is not None and tuple(red.color) == GOAL_REFUSED_COLOR
+    assert np.allclose(scene.objects.nodes.get("/goal_refused").position, (0.06, 0.0, 0.0))
+    assert "off the object" in scene.objects.nodes.get("/goal_refused/reason").text
+    assert "goal refused" in scene.gui.status.content
+    assert "goal refused" in scene.gui.status_over.content
+    # an accepted goal: the red ghost goes
+    job = scene.state()["job"]
+    scene.post("goal_drag", SimpleNamespace(position=(0.015, 0.0, 0.0), wxyz=wxyz(0.0)))
+    wait_finished(scene, job)
+    assert scene.objects.nodes.get("/goal_refused/ghost") is None
+    assert "goal refused" not in scene.gui.status.content
+    scene.post("load", SCENARIO)
+    wait_finished(scene, scene.state()["job"])
 
 
 def test_budget_spent_is_said_in_words(scene):
-    job = scene.state()["job"]
+    job = settled(scene)["job"]
     pushers = scene.scenario.spec.model_dump(mode="json")["pushers"]
     for p in pushers:
         p["friction"] = 0.0
@@ -195,7 +246,7 @@ def test_budget_spent_is_said_in_words(scene):
 
 
 def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
-    job = scene.state()["job"]
+    job = settled(scene)["job"]
     scene.gui.start_x.value = 3.0
     scene.post("start_fields")
     st = wait_finished(scene, job)
@@ -203,8 +254,19 @@ def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
     assert "holds the object" in scene.gui.hold.content
     assert st["hold"]["start"] > 0
 
-    # 5 kg: 2 mu F = 9 N cannot carry 49 N
+    # 5 kg: a grip of 2 mu F ~ 9 N cannot carry 49 N. The scenario's validation refuses it (the
+    # grasp must hold start and goal with planner.hold_margin), saying why, and the mass
+    # field goes back to the mass in use.
+    mass = scene.scenario.spec.object.mass
     scene.post("edit", {"object": {"mass": 5.0}})
+    time.sleep(0.5)
+    assert "cannot hold" in scene.gui.errors.content and "start" in scene.gui.errors.content
+    assert scene.scenario.spec.object.mass == mass
+    assert scene.gui.mass.value == pytest.approx(mass * 1e3)
+    assert scene.state()["job"] == st["job"]
+
+    # Without a hold demand (the paper's planner) it is accepted and the scene warns.
+    scene.post("edit", {"object": {"mass": 5.0}, "planner": {"hold_margin": None}})
     st = wait_finished(scene, st["job"])
     assert "cannot hold" in scene.gui.hold.content
     assert st["hold"]["start"] < 0
@@ -224,7 +286,7 @@ def test_replay_html_is_one_offline_file(scene):
 
 
 def test_add_does_not_put_the_new_pusher_on_the_selected_one(scene):
-    job = scene.state()["job"]
+    job = settled(scene)["job"]
     scene.post("select", None)  # the fields show the selected pusher's place
     time.sleep(0.3)
     before = [p.model_dump(mode="json") for p in scene.scenario.spec.pushers]
