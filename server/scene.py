@@ -38,6 +38,7 @@ from planner.scenario import (
     builtin_names,
     load_scenario,
     parse_scenario,
+    rest_hold,
 )
 from server.engine import Engine, ScenePlanner
 from server.replay_html import replay_html
@@ -309,6 +310,7 @@ class LiveScene:
             latency_s=None,
             stale=False,
             pushes=[],
+            end_pose=None,
             threshold=None,
         )
         self.objects.goal_verdict(None)
@@ -371,6 +373,7 @@ class LiveScene:
             switch_overs=plan.switch_overs if plan.found else None,
             best_cost=plan.cost,
             pushes=[p.pusher for p in plan.pushes],
+            end_pose=plan.poses()[-1].tolist() if plan.found else None,
             threshold=None if self.gui.first_plan.value else plan.scenario.planner.max_switch_overs,
             first_plan=bool(self.gui.first_plan.value),
             # from the last edit (or the Plan click) to the re-planned scene on its way
@@ -436,8 +439,16 @@ class LiveScene:
             text = "; ".join(f"`{field}`: {reason}" for field, reason in exc.errors)
             self._error(f"change refused, the fields show what is used — {text}")
             self._revert()
+            goal_why = [r for f, r in exc.errors if f == "goal"]
+            if "goal" in changes and goal_why:
+                why = _first_clause(goal_why[0])
+                self.objects.refused_goal(changes["goal"], why)
+                self._set_status(goal_refused=why)
+                self._render_stats()
             return False
         self.gui.errors.content = ""
+        self.objects.refused_goal(None, None)
+        self._set_status(goal_refused=None)
         self.scenario = scenario
         self.model = StablePushModel(scenario)
         if rebuild:
@@ -516,20 +527,26 @@ class LiveScene:
             self.gui.set_start(self.scenario.start)
 
     def _show_hold(self) -> None:
-        """The grasp-alone verdict at the start and the goal (planner/mechanics grasp_hold:
-        the finger patch's limit surface against the weight), live with every edit."""
-        lines = []
+        """The grasp-alone verdict at the start and the goal, live with every edit: the
+        scenario validation's own call (planner.scenario.rest_hold, the finger patch's
+        limit surface against the weight), so the scene never disagrees with it."""
+        spec, profile = self.scenario.spec, self.scenario.profile
+        asked = spec.planner.hold_margin
+        lines, margins = [], {}
         for where, q in (("start", self.scenario.start), ("goal", self.scenario.goal)):
             try:
-                h = self.model.grasp_hold(np.asarray(q, dtype=float))
+                h = rest_hold(spec, np.asarray(q, dtype=float), profile)
             except Exception as exc:  # a pose off the object has no hold to speak of
                 lines.append(f"- {where}: no verdict ({exc})")
+                margins[where] = None
                 continue
+            margins[where] = float(h.margin)
             if h.holds:
+                demand = "" if asked is None else f", planner.hold_margin asks {asked:.2f}"
                 lines.append(
                     f"- {where}: the grasp alone holds the object, hold margin "
                     f"{h.margin:+.2f} (it needs {100 * (1 - h.margin):.0f} % of the "
-                    "finger friction)"
+                    f"finger friction{demand})"
                 )
             else:
                 need = 1.0 / max(1.0 + h.margin, 1e-9)
@@ -540,15 +557,7 @@ class LiveScene:
                     + ": raise the grip force or the finger friction"
                 )
         self.gui.hold.content = "\n".join(lines)
-        self._set_status(
-            hold={
-                w: float(self.model.grasp_hold(np.asarray(q, dtype=float)).margin)
-                for w, q in (
-                    ("start", self.scenario.start),
-                    ("goal", self.scenario.goal),
-                )
-            }
-        )
+        self._set_status(hold=margins)
 
     def _on_goal_fields(self, _payload) -> None:
         self._apply({"goal": self.gui.goal_from_fields()}, rebuild=False)
@@ -573,7 +582,8 @@ class LiveScene:
 
         def build() -> None:  # off the writer thread: it runs a private viser server
             try:
-                client.send_file_download(name, replay_html(plan).encode("utf-8"))
+                html = replay_html(plan).encode("utf-8")
+                client.send_file_download(name, html, save_immediately=True)
             except Exception as exc:
                 self.post("error_message", f"export failed: {type(exc).__name__}: {exc}")
 
@@ -589,6 +599,7 @@ class LiveScene:
             self._error(str(exc))
             return
         self.gui.errors.content = ""
+        self._set_status(goal_refused=None)
         self.scenario = scenario
         self.model = StablePushModel(scenario)
         self._show_scenario(scenario)
@@ -895,6 +906,15 @@ class LiveScene:
         self.objects.show_forces(
             scenario, np.asarray(arrows, dtype=np.float32), colors, pts[check.sticking]
         )
+
+
+def _first_clause(reason: str, most: int = 110) -> str:
+    """The head of a refusal's reason, short enough for a label beside the ghost."""
+    for sep in (": ", ". "):
+        k = reason.find(sep, 15)
+        if k > 0:
+            reason = reason[:k]
+    return reason if len(reason) <= most else reason[: most - 1] + "…"
 
 
 def _same_geometry(geom: dict, pusher: dict) -> bool:

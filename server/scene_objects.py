@@ -438,6 +438,7 @@ class PhysicalScene:
         else:
             self.nodes.touched.add("/goal")
             self.set_goal(goal)
+        self._ghost = (mesh.vertices, mesh.faces, profile, t)
         self.nodes.add(
             "mesh_simple",
             "/goal/ghost",
@@ -479,6 +480,46 @@ class PhysicalScene:
                 position=(0.0, 0.0, 0.03),
                 font_screen_scale=0.9,
             )
+
+    def refused_goal(self, goal, reason: str | None) -> None:
+        """A red ghost where a refused goal was asked for, the reason beside it, while the
+        green ghost and its gizmo go back to the goal in use (``reason`` None: gone)."""
+        if reason is None:
+            self.nodes.retire_all("/goal_refused")
+            return
+        vertices, faces, profile, t = self._ghost
+        self.nodes.add(
+            "frame",
+            "/goal_refused",
+            show_axes=False,
+            position=xyz(np.asarray(goal[:2], dtype=float))[0],
+            wxyz=wxyz(float(goal[2])),
+        )
+        self.nodes.add(
+            "mesh_simple",
+            "/goal_refused/ghost",
+            vertices,
+            faces,
+            color=GOAL_REFUSED_COLOR,
+            opacity=0.45,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.nodes.add(
+            "line_segments",
+            "/goal_refused/edges",
+            outline_segments(profile, -t / 2 - 1e-3),
+            GOAL_REFUSED_COLOR,
+            thickness=2.0,
+            thickness_units="screen",
+        )
+        self.nodes.add(
+            "label",
+            "/goal_refused/reason",
+            "goal refused: " + reason,
+            position=(0.0, 0.0, 0.03),
+            font_screen_scale=0.9,
+        )
 
     def set_goal(self, goal) -> None:
         if self.goal_controls is not None:

@@ -38,13 +38,14 @@ def reason_words(status: dict[str, Any], scenario: Scenario) -> str:
         return reason
     if state == "stopped" and not status.get("found"):
         return "stopped before any plan reached the goal"
-    if reason in BUDGETS:
+    budget, _, blocked = reason.partition(": ")  # the planner's "budget: what blocked it"
+    if budget in BUDGETS:
         nodes = status.get("nodes") or 0
         spent = (
-            f"{BUDGETS[reason]} spent ({status.get('planning_time_s', 0.0):.2f} s, {nodes} nodes)"
+            f"{BUDGETS[budget]} spent ({status.get('planning_time_s', 0.0):.2f} s, {nodes} nodes)"
         )
         if not status.get("found"):
-            return f"{spent} with no stable path from the start to the goal"
+            return f"{spent}: {blocked or 'no stable path from the start to the goal'}"
         threshold = status.get("threshold")
         sw = status.get("switch_overs")
         if threshold is not None and sw is not None and sw > threshold:
@@ -90,6 +91,11 @@ def status_line(status: dict[str, Any]) -> str:
         head = (
             "**stale**: the settings changed since this outcome "
             "(re-planning…, or press Plan)\n\n" + head
+        )
+    if status.get("goal_refused"):
+        head += (
+            f"\n\n⚠ **goal refused** (red ghost): {status['goal_refused']}; "
+            "the outcome is for the goal in use (green)"
         )
     hold = status.get("hold") or {}
     weak = [w for w, m in hold.items() if m is not None and m < 0]

@@ -2,17 +2,30 @@
 
 One page at 1600x1000 on a quick scenario: the status line is in view at the top of the
 panel and over the scene; a refused value goes back to the value in use with a message; a
-goal the planner refuses turns the ghost red with the reason, in the page; a spent budget
-is said in words; editing the start grasp re-plans.
+refused goal (off the object; one the grasp alone cannot hold) is drawn as a red ghost
+where it was asked, with the reason, while the green one stays at the goal in use; each
+way the search can end without a plan is said in words (budget spent: the tree never left
+the start / no stable push from the start for any pusher / the tree stalled short of the
+goal); editing the start grasp re-plans.
 """
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
 from conftest import serve_process
-from scene_support import drawn, gui_input, open_page, settled, state, type_into, wait_text
+from scene_support import (
+    choose,
+    drawn,
+    gui_input,
+    open_page,
+    settled,
+    state,
+    type_into,
+    wait_text,
+)
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(600)]
 
@@ -41,6 +54,30 @@ def ghost_is(page, test, timeout: float = 20.0) -> None:
             return
         if time.monotonic() > deadline:
             raise AssertionError(f"the ghost is drawn {color}")
+        time.sleep(0.2)
+
+
+def refused_ghost(page, timeout: float = 20.0) -> dict:
+    """The red ghost of a refused goal, as the page draws it (shown and red)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        node = drawn(page).get("/goal_refused/ghost")
+        if node is not None and node["shown"] and node["color"] is not None:
+            r, g, b = node["color"]
+            if r > 3 * max(g, b):
+                return node
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no red ghost drawn: {node}")
+        time.sleep(0.2)
+
+
+def shown(page, timeout: float = 20.0) -> set[str]:
+    """Names of the nodes the page shows, once the refused ghost is hidden (or timeout)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        names = {n for n, v in drawn(page).items() if v["shown"]}
+        if "/goal_refused/ghost" not in names or time.monotonic() > deadline:
+            return names
         time.sleep(0.2)
 
 
@@ -76,17 +113,47 @@ def test_status_line_reasons_reverts_red_ghost_and_start_grasp(browser, quick_sc
     )
     assert state(server)["scenario"]["mass"] * 1e3 == pytest.approx(used)
 
-    # A goal off the grasp: refused with the reason, the field back to the goal in use.
+    # A goal off the grasp: refused with the reason, the field back to the goal in use,
+    # the green ghost at the goal in use and a red one where it was asked, 60 mm right.
+    goal_mm = state(server)["scenario"]["goal"][0] * 1e3
     type_into(page, "Goal x (mm)", "60")
-    wait_text(page, r"change refused.*goal.*off the object")
-    ghost_is(page, lambda r, g, b: g > r)  # the ghost stays at the goal in use, green
+    wait_text(page, r"goal refused.*off the object")
+    said = page.get_by_text(re.compile(r"goal refused.*off the object"))
+    page.screenshot(path="/tmp/refused.png")
+    assert any(in_view(said.nth(i)) for i in range(said.count())), said.count()  # over the scene
+    red = refused_ghost(page)
+    assert red["position"][0] == pytest.approx(0.06, abs=1e-6)
+    ghost_is(page, lambda r, g, b: g > r)  # the goal in use, green
+    assert drawn(page)["/goal/ghost"]["position"][0] == pytest.approx(goal_mm / 1e3, abs=1e-6)
+    assert float(gui_input(page, "Goal x (mm)").input_value()) == pytest.approx(goal_mm)
 
-    # No friction on any pusher and a short budget: the budget is spent, in words.
+    # A goal on the object the grasp alone cannot hold (its COM 30 mm out): refused, why.
+    type_into(page, "Goal x (mm)", "30")
+    wait_text(page, r"goal refused.*cannot hold the object")
+    red = refused_ghost(page)
+    assert red["position"][0] == pytest.approx(0.03, abs=1e-6)
+
+    # Budget spent, and what blocked the search, in words. A short budget; then no
+    # friction on any pusher: only the bottom one can push (straight up), never to the goal.
     edit("Time budget (s)", "0.3")
+    assert "/goal_refused/ghost" not in shown(page, timeout=20)  # an accepted edit: gone
     for name in [p["name"] for p in st["scenario"]["pushers"]]:
         st = edit(f"μ {name}", "0")
     assert st["found"] is False
-    wait_text(page, r"no plan.*time")
+    wait_text(page, r"no plan.*time budget spent.*never left the start")
+
+    # Without the bottom pusher, frictionless side pushers cannot carry the weight.
+    choose(page, "Edit pusher", "bottom")
+    job = state(server)["job"]
+    page.get_by_role("button", name="Remove", exact=True).click()
+    st = settled(server, job)
+    assert [p["name"] for p in st["scenario"]["pushers"]] == ["left", "right"]
+    wait_text(page, r"no plan.*time budget spent.*no stable push from the start for any pusher")
+
+    # A little friction on the left pusher: it pushes, but the tree stalls short of the goal.
+    st = edit("μ left", "0.1")
+    assert st["found"] is False
+    wait_text(page, r"no plan.*time budget spent.*tree stalled [0-9.]+ mm")
 
     # The start grasp edited from its fields re-plans from the new start.
     job = state(server)["job"]
