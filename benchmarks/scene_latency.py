@@ -34,7 +34,8 @@ import numpy as np
 from playwright.sync_api import sync_playwright
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from conftest import CHROMIUM_FLAGS, serve_process
+from conftest import CHROMIUM_FLAGS
+from scene_support import scene_process
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -46,13 +47,8 @@ SLIDER = (
 
 
 def measure(browser, name: str, code: Path, folder: Path, edits: int) -> list[dict]:
-    env = {
-        "PREPUSH_SCENE_ENVMAP": "0",
-        "PREPUSH_WORKERS": "1",
-        "PYTHONPATH": str(code.resolve()),
-    }
     db = folder / f"{name}-{time.monotonic_ns()}.db"
-    srv = serve_process(db, scene=True, scenario=name, env=env)
+    srv = scene_process(db, name, env={"PYTHONPATH": str(code.resolve())})
     try:
 
         def state() -> dict:

@@ -505,14 +505,8 @@ def _api_router() -> APIRouter:
             raise _not_found("plan job", "path.job_id", job_id)
         return _job_response(job)
 
-    @api.get(
-        "/plans/{job_id}/plan",
-        response_model=Plan,
-        responses={409: {"model": ErrorResponse, "description": "No plan yet."}},
-        tags=["plans"],
-    )
-    async def get_plan_document(job_id: _JOB_ID, request: Request) -> Response:
-        """Only the plan document (the file ``prepush plan --out`` writes)."""
+    def _stored_plan(request: Request, job_id: str) -> str:
+        """The stored plan document of a job (404: no such job; 409: no plan yet)."""
         jobs = manager(request)
         job = jobs.get(job_id, with_plan=False)
         if job is None:
@@ -524,6 +518,17 @@ def _api_router() -> APIRouter:
                 status=409,
                 kind="no plan",
             )
+        return text
+
+    @api.get(
+        "/plans/{job_id}/plan",
+        response_model=Plan,
+        responses={409: {"model": ErrorResponse, "description": "No plan yet."}},
+        tags=["plans"],
+    )
+    async def get_plan_document(job_id: _JOB_ID, request: Request) -> Response:
+        """Only the plan document (the file ``prepush plan --out`` writes)."""
+        text = _stored_plan(request, job_id)
         return Response(text, media_type="application/json")
 
     @api.get(
@@ -540,17 +545,7 @@ def _api_router() -> APIRouter:
         (viser's scene serializer; the same file as ``prepush plan --html``)."""
         from server.replay_html import replay_html
 
-        jobs = manager(request)
-        job = jobs.get(job_id, with_plan=False)
-        if job is None:
-            raise _not_found("plan job", "path.job_id", job_id)
-        text = jobs.store.plan_json(job_id)
-        if text is None:
-            raise InputError(
-                [("path.job_id", f"job {job_id!r} has no plan (status {job['status']})")],
-                status=409,
-                kind="no plan",
-            )
+        text = _stored_plan(request, job_id)
         html = await asyncio.to_thread(replay_html, Plan.model_validate_json(text))
         return HTMLResponse(html)
 

@@ -71,7 +71,7 @@ class NodeSet:
         return [n for n in self.handles if n not in self.retired]
 
 
-def _quat_mul(a, b) -> np.ndarray:
+def quat_mul(a, b) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
     return np.array(
@@ -85,7 +85,7 @@ def _quat_mul(a, b) -> np.ndarray:
 
 
 def _rotate(q, v) -> np.ndarray:
-    p = _quat_mul(_quat_mul(q, (0.0, *v)), (q[0], -q[1], -q[2], -q[3]))
+    p = quat_mul(quat_mul(q, (0.0, *v)), (q[0], -q[1], -q[2], -q[3]))
     return p[1:]
 
 
@@ -111,7 +111,7 @@ def world_poses(sets: list[NodeSet]) -> dict[str, dict]:
             if h is None:
                 continue  # a virtual anchor at the identity
             p = p + _rotate(q, np.asarray(h.position, dtype=float))
-            q = _quat_mul(q, np.asarray(h.wxyz, dtype=float))
+            q = quat_mul(q, np.asarray(h.wxyz, dtype=float))
             shown = shown and bool(h.visible) and path not in retired
         q = q / math.sqrt(float(q @ q))
         if q[0] < 0:

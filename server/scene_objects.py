@@ -439,21 +439,26 @@ class PhysicalScene:
             self.nodes.touched.add("/goal")
             self.set_goal(goal)
         self._ghost = (mesh.vertices, mesh.faces, profile, t)
+        self._add_ghost("/goal", GOAL_COLOR, 0.25)
+
+    def _add_ghost(self, frame: str, color, opacity: float) -> None:
+        """The object's ghost (translucent body and outline) under ``frame``."""
+        vertices, faces, profile, t = self._ghost
         self.nodes.add(
             "mesh_simple",
-            "/goal/ghost",
-            mesh.vertices,
-            mesh.faces,
-            color=GOAL_COLOR,
-            opacity=0.25,
+            f"{frame}/ghost",
+            vertices,
+            faces,
+            color=color,
+            opacity=opacity,
             cast_shadow=False,
             receive_shadow=False,
         )
         self.nodes.add(
             "line_segments",
-            "/goal/edges",
+            f"{frame}/edges",
             outline_segments(profile, -t / 2 - 1e-3),
-            GOAL_COLOR,
+            color,
             thickness=2.0,
             thickness_units="screen",
         )
@@ -487,7 +492,6 @@ class PhysicalScene:
         if reason is None:
             self.nodes.retire_all("/goal_refused")
             return
-        vertices, faces, profile, t = self._ghost
         self.nodes.add(
             "frame",
             "/goal_refused",
@@ -495,24 +499,7 @@ class PhysicalScene:
             position=xyz(np.asarray(goal[:2], dtype=float))[0],
             wxyz=wxyz(float(goal[2])),
         )
-        self.nodes.add(
-            "mesh_simple",
-            "/goal_refused/ghost",
-            vertices,
-            faces,
-            color=GOAL_REFUSED_COLOR,
-            opacity=0.45,
-            cast_shadow=False,
-            receive_shadow=False,
-        )
-        self.nodes.add(
-            "line_segments",
-            "/goal_refused/edges",
-            outline_segments(profile, -t / 2 - 1e-3),
-            GOAL_REFUSED_COLOR,
-            thickness=2.0,
-            thickness_units="screen",
-        )
+        self._add_ghost("/goal_refused", GOAL_REFUSED_COLOR, 0.45)
         self.nodes.add(
             "label",
             "/goal_refused/reason",

@@ -13,12 +13,37 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
+from conftest import serve_process
+
+from server.scene_nodes import quat_mul
 
 HERE = Path(__file__).resolve().parent
 PROBE = (HERE / "scene_probe.js").read_text()
 HOOK = HERE / "scene_hook.js"
 VISIBLE_CANVAS = "() => [...document.querySelectorAll('canvas')].some(c => c.width > 0)"
 """The 3D view is up (the first canvas in the page may be a hidden plot's)."""
+
+
+SCENE_ENV = {"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"}
+"""No HDRI (software rendering stalls on it), one planning worker."""
+
+
+def scene_process(db: Path, scenario: str | None = None, env: dict[str, str] | None = None):
+    """``prepush serve`` with the live scene on ``scenario``, on a free loopback port."""
+    return serve_process(db, scene=True, scenario=scenario, env={**SCENE_ENV, **(env or {})})
+
+
+def scene_fixture(scenario: str | None, name: str):
+    """A module-scoped fixture: a scene server on ``scenario`` for the module's tests."""
+
+    @pytest.fixture(scope="module")
+    def fixture(tmp_path_factory):
+        server = scene_process(tmp_path_factory.mktemp(name) / "jobs.db", scenario)
+        yield server
+        server.stop()
+
+    return fixture
 
 
 def state(server, nodes: bool = False) -> dict:
@@ -48,19 +73,6 @@ def open_page(browser, url: str, width: int = 900, height: int = 560):
     # narrow page may show collapsed)
     page.get_by_text(re.compile(r"— (plan found|no plan) · job \d+")).wait_for(timeout=120_000)
     return page
-
-
-def quat_mul(a, b) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
 
 
 def drawn(page) -> dict[str, dict]:

@@ -11,13 +11,10 @@ Without a browser the test skips, except in CI (``CI=true``) where it fails.
 from __future__ import annotations
 
 import re
-import time
 from pathlib import Path
 
-import httpx
 import pytest
-from conftest import serve_process
-from scene_support import VISIBLE_CANVAS
+from scene_support import VISIBLE_CANVAS, scene_fixture, settled, state
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(360)]
 
@@ -25,37 +22,11 @@ SCENARIO = "square-prism-offset-high-friction"
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 
 
-@pytest.fixture(scope="module")
-def scene_server(tmp_path_factory):
-    db = tmp_path_factory.mktemp("scene") / "jobs.db"
-    server = serve_process(
-        db,
-        scene=True,
-        scenario=SCENARIO,
-        env={"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"},
-    )
-    yield server
-    server.stop()
-
-
-def _state(server) -> dict:
-    r = httpx.get(f"{server.url}/scene/state", timeout=10)
-    r.raise_for_status()
-    return r.json()
-
-
-def _wait_finished(server, after_job: int, timeout: float = 30.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        st = _state(server)
-        if st["job"] > after_job and st["state"] == "finished":
-            return st
-        time.sleep(0.05)
-    raise AssertionError(f"no finished plan after job {after_job}: {_state(server)}")
+scene_server = scene_fixture(SCENARIO, "scene")
 
 
 def test_scene_plans_in_the_browser(browser, scene_server):
-    first = _wait_finished(scene_server, 0)  # the plan the scene makes on start
+    first = settled(scene_server, 0)  # the plan the scene makes on start
     assert first["scenario"]["name"] == SCENARIO
 
     page = browser.new_page(viewport={"width": 1280, "height": 800})
@@ -72,14 +43,14 @@ def test_scene_plans_in_the_browser(browser, scene_server):
         "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//*[@role='slider']"
     ).first
     assert slider.get_attribute("aria-valuemax") == "1.5"
-    before = _state(scene_server)
+    before = state(scene_server)
     mu = before["scenario"]["finger_friction"]
     slider.press("ArrowRight")
-    edited = _wait_finished(scene_server, before["job"])  # re-planned on its own
+    edited = settled(scene_server, before["job"])  # re-planned on its own
     assert edited["scenario"]["finger_friction"] == pytest.approx(mu + 0.01)
 
     page.get_by_role("button", name="Plan", exact=True).click()
-    planned = _wait_finished(scene_server, edited["job"])
+    planned = settled(scene_server, edited["job"])
     stats = page.get_by_text(re.compile(rf"finished — plan found · job {planned['job']}\b"))
     stats.wait_for(timeout=90_000)
 
@@ -92,7 +63,7 @@ def test_scene_plans_in_the_browser(browser, scene_server):
     other.get_by_text(re.compile(rf"— plan found · job {planned['job']}\b")).wait_for(
         timeout=90_000
     )
-    assert _state(scene_server)["clients"] == 2
+    assert state(scene_server)["clients"] == 2
     other.close()
 
     ARTIFACTS.mkdir(exist_ok=True)
@@ -110,5 +81,5 @@ def test_the_printed_scene_address_opens_the_scene(browser, scene_server):
     assert page.goto(printed[0]).status == 200
     page.wait_for_function(VISIBLE_CANVAS, timeout=90_000)
     page.get_by_text(re.compile(r"— (plan found|no plan) · job \d+")).wait_for(timeout=90_000)
-    assert _state(scene_server)["scenario"]["name"] == SCENARIO
+    assert state(scene_server)["scenario"]["name"] == SCENARIO
     page.close()

@@ -8,22 +8,14 @@ import time
 
 import pytest
 import trimesh
-from conftest import serve_process
 from mesh_support import stl
-from scene_support import VISIBLE_CANVAS
-from test_browser import ARTIFACTS, _state  # the browser fixture is in conftest
+from scene_support import VISIBLE_CANVAS, scene_fixture, state
+from test_browser import ARTIFACTS  # the browser fixture is in conftest
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(360)]
 
 
-@pytest.fixture(scope="module")
-def scene_server(tmp_path_factory):
-    db = tmp_path_factory.mktemp("scene-mesh") / "jobs.db"
-    server = serve_process(
-        db, scene=True, env={"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"}
-    )
-    yield server
-    server.stop()
+scene_server = scene_fixture(None, "scene-mesh")
 
 
 def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server, tmp_path):
@@ -33,18 +25,18 @@ def test_mesh_uploaded_in_the_browser_is_drawn_and_planned(browser, scene_server
     page.goto(scene_server.url + "/scene/")
     page.wait_for_function(VISIBLE_CANVAS, timeout=90_000)
     page.get_by_text(re.compile(r"· job \d+")).first.wait_for(timeout=90_000)
-    before = _state(scene_server)["job"]
+    before = state(scene_server)["job"]
 
     page.set_input_files('input[type=file][accept=".stl,.obj,.ply"]', str(part))
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
-        st = _state(scene_server)
+        st = state(scene_server)
         if st["scenario"]["name"] == "block (mesh)" and st["job"] > before:
             if st["state"] == "finished":
                 break
         time.sleep(0.1)
     else:
-        raise AssertionError(f"the uploaded mesh was not planned: {_state(scene_server)}")
+        raise AssertionError(f"the uploaded mesh was not planned: {state(scene_server)}")
     assert st["scenario"]["drawn"] == {"from": "mesh", "faces": 12}
     assert st["scenario"]["mass"] == pytest.approx(1000 * 0.08 * 0.025 * 0.04)
     assert st["found"] is True

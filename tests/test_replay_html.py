@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import QUICK, run_prepush, serve_process, wait_for_job
-from scene_support import HOOK, drawn, open_page, settled
+from conftest import QUICK, run_prepush, wait_for_job
+from scene_support import HOOK, drawn, open_page, scene_process, settled
 
 from planner.plan import Plan
 
@@ -76,12 +76,7 @@ def test_exported_replay_opens_offline_and_plays_the_plan(browser, tmp_path):
 def test_scene_exports_the_shown_plan_as_an_offline_replay(browser, tmp_path):
     """The scene's "Export replay (HTML)" downloads the shown plan; the server is then
     stopped and the file plays that plan from file://."""
-    server = serve_process(
-        tmp_path / "jobs.db",
-        scene=True,
-        scenario="square-prism-pivot",
-        env={"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"},
-    )
+    server = scene_process(tmp_path / "jobs.db", "square-prism-pivot")
     try:
         st = settled(server, 0)
         assert st["found"] and st["end_pose"] is not None

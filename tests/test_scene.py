@@ -153,6 +153,48 @@ def test_stop_and_playback(scene):
     assert scene.state()["state"] == "finished"
 
 
+def test_scrubbing_moves_the_plot_marker_and_speed_sets_the_pace(scene):
+    from server.scene_objects import pusher_color
+    from server.scene_status import key_html
+
+    job = settled(scene)["job"]
+    scene.post("plan")
+    wait_finished(scene, job)
+    n = len(scene.poses)
+    assert n >= 3
+    # Scrubbing: the step shown, the object's pose and the plot's 'now' marker follow.
+    j = n // 2
+    scene.post("step", j)
+    time.sleep(0.3)
+    steps, margin, stick, slide, now = scene.gui.step_plot.data
+    assert steps.tolist() == list(range(n))
+    assert np.flatnonzero(~np.isnan(now)).tolist() == [j]
+    assert now[j] == pytest.approx(margin[j])
+    assert np.allclose(scene.objects.object_frame.position[[0, 2]], scene.poses[j][:2])
+    assert f"step {j} / {n - 1}" in scene.gui.step_info.content
+    # Every push of a plan sticks: the active pusher's margin is never negative, and every
+    # finger point is counted as sticking or sliding.
+    assert (margin >= 0).all()
+    assert np.all(stick + slide == len(scene.model.fingers.points))
+    # The pace: at 1 step/s, half a second of play cannot get past step 1.
+    scene.gui.speed.value = 1.0
+    try:
+        scene.gui.step.value = 0
+        scene.post("play")
+        time.sleep(0.5)
+        assert scene.gui.step.value <= 1
+        scene.post("play")  # pause
+        time.sleep(0.2)
+        assert not scene.state()["playing"]
+    finally:
+        scene.gui.speed.value = 10.0
+    # The key names every pusher with its colour.
+    key = key_html(scene.scenario)
+    for i, name in enumerate(scene.scenario.pusher_names):
+        r, g, b = pusher_color(i)
+        assert f"rgb({r},{g},{b})" in key and f"<span>{name}</span>" in key
+
+
 def test_refused_values_revert_and_clamps_show(scene):
     from server.scene_objects import perimeter
 

@@ -15,12 +15,12 @@ import re
 import time
 
 import pytest
-from conftest import serve_process
 from scene_support import (
     choose,
     drawn,
     gui_input,
     open_page,
+    scene_fixture,
     settled,
     state,
     type_into,
@@ -32,17 +32,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.timeout(600)]
 SCENARIO = "square-prism-offset-high-friction"
 
 
-@pytest.fixture(scope="module")
-def quick_scene(tmp_path_factory):
-    db = tmp_path_factory.mktemp("outcome") / "jobs.db"
-    server = serve_process(
-        db,
-        scene=True,
-        scenario=SCENARIO,
-        env={"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"},
-    )
-    yield server
-    server.stop()
+quick_scene = scene_fixture(SCENARIO, "outcome")
 
 
 def ghost_is(page, test, timeout: float = 20.0) -> None:
@@ -112,6 +102,13 @@ def test_status_line_reasons_reverts_red_ghost_and_start_grasp(browser, quick_sc
         timeout=20_000,
     )
     assert state(server)["scenario"]["mass"] * 1e3 == pytest.approx(used)
+
+    # A value past its bound is clamped: the box shows what is used, the message says so.
+    job = state(server)["job"]
+    type_into(page, "Length (mm, 0 = point)", "500")
+    wait_text(page, r"clamped: length 500 mm → 25 mm")
+    settled(server, job)
+    assert float(gui_input(page, "Length (mm, 0 = point)").input_value()) == pytest.approx(25.0)
 
     # A goal off the grasp: refused with the reason, the field back to the goal in use,
     # the green ghost at the goal in use and a red one where it was asked, 60 mm right.

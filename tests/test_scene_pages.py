@@ -14,23 +14,21 @@ import time
 
 import numpy as np
 import pytest
-from conftest import serve_process
-from scene_support import choose, drawn, mismatches, open_page, settled, state, type_into
+from scene_support import (
+    choose,
+    drawn,
+    mismatches,
+    open_page,
+    scene_fixture,
+    settled,
+    state,
+    type_into,
+)
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(600)]
 
 
-@pytest.fixture(scope="module")
-def low_friction_scene(tmp_path_factory):
-    db = tmp_path_factory.mktemp("pages") / "jobs.db"
-    server = serve_process(
-        db,
-        scene=True,
-        scenario="square-prism-offset-low-friction",
-        env={"PREPUSH_SCENE_ENVMAP": "0", "PREPUSH_WORKERS": "1"},
-    )
-    yield server
-    server.stop()
+low_friction_scene = scene_fixture("square-prism-offset-low-friction", "pages")
 
 
 def assert_pages_match(server, pages, timeout: float = 15.0) -> dict:
