@@ -14,7 +14,6 @@ import math
 import os
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from mechanics_support import box_doc, map_points, point, rot, segment
@@ -234,14 +233,10 @@ def test_single_and_batch_agree(data, doc):
 # ------------------------------------------------------------------ symmetries
 
 
-def compare(model_a, qa, dqa, model_b, qb, dqb, wrench_map, polygon_turns=False) -> None:
+def compare(model_a, qa, dqa, model_b, qb, dqb, wrench_map) -> None:
     """Same verdicts (away from the boundary), same margins, and the motion wrench of b is
-    ``wrench_map`` of a's.
-
-    ``polygon_turns``: the sticking points' 16-gons are fixed in the object frame, so a
-    rotated object frame turns them against the world; then margins with sticking points
-    agree only to the polygon's approximation (1 - cos(pi/16) ~ 2 %).
-    """
+    ``wrench_map`` of a's. (The sticking points' friction polygons are fixed in the gripper
+    frame, so a frame the profile is written in does not turn them.)"""
     ca, cb = model_a.check(qa, dqa), model_b.check(qb, dqb)
     # Mirroring permutes the finger points: compare how many stick.
     assert ca.sticking.sum() == cb.sticking.sum()
@@ -251,10 +246,8 @@ def compare(model_a, qa, dqa, model_b, qb, dqb, wrench_map, polygon_turns=False)
     )
     ma = np.array([v.margin for v in ca.pushers])
     mb = np.array([v.margin for v in cb.pushers])
-    band = 0.1 if polygon_turns and ca.sticking.any() else BAND
-    tol = 0.1 if polygon_turns and ca.sticking.any() else 1e-4
-    np.testing.assert_allclose(mb, ma, atol=tol)
-    decided = np.abs(ma) > band
+    np.testing.assert_allclose(mb, ma, atol=1e-4)
+    decided = np.abs(ma) > BAND
     va = model_a.feasible_pushers(qa, dqa)[0]
     vb = model_b.feasible_pushers(qb, dqb)[0]
     np.testing.assert_array_equal(va[decided], vb[decided])
@@ -272,12 +265,6 @@ def test_mirror_in_x(data, doc):
     compare(model, q, dq, model_m, q * flip, dq * flip, lambda w: w * flip)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="quarantined: in one full-suite run (never alone) a near-pure turn with sticking "
-    "points gave margins 0.164 vs 0.039 across frames, beyond the 16-gon tolerance; "
-    "under investigation (see the session note)",
-)
 @SETTINGS
 @given(data=st.data(), doc=scenarios(), phi=st.floats(-math.pi, math.pi))
 def test_rotating_the_object_frame(data, doc, phi):
@@ -294,7 +281,7 @@ def test_rotating_the_object_frame(data, doc, phi):
     def wrench_map(w):
         return np.array([*(r @ w[:2]), w[2]])
 
-    compare(model, q, dq, model_r, q_r, dq, wrench_map, polygon_turns=True)
+    compare(model, q, dq, model_r, q_r, dq, wrench_map)
 
 
 @SETTINGS

@@ -117,6 +117,8 @@ class MotionWrench:
     """(B, n, 2) finger points relative to the COM, object frame."""
     slip: Array
     """(B, n, 2) relative velocity of the object at each finger point, gripper frame."""
+    theta: Array
+    """(B,) the object's orientation in the gripper frame (rad)."""
 
 
 class StablePushModel:
@@ -255,7 +257,7 @@ class StablePushModel:
         offsets = np.stack(
             [c[:, None] * dx - s[:, None] * dz, s[:, None] * dx + c[:, None] * dz], -1
         )
-        return MotionWrench(wrench, sticking, offsets, np.stack([ux, uz], axis=-1))
+        return MotionWrench(wrench, sticking, offsets, np.stack([ux, uz], axis=-1), q[:, 2])
 
     # ---------------------------------------------------------------- feasibility
 
@@ -347,7 +349,7 @@ class StablePushModel:
             dx = self.fingers.points[sticking, 0] - cx
             dz = self.fingers.points[sticking, 1] - cz
             offsets = np.column_stack([c * dx - s * dz, s * dx + c * dz])
-            verts = self._vertices(offsets)
+            verts = self._vertices(offsets, theta)
             ok = self._sticking_verdicts(np.array(required), verts, ok)
         return ok[None, :]
 
@@ -378,13 +380,21 @@ class StablePushModel:
         return fx, fz, ty + pz * fx - px * fz
 
     def _sticking_vertices(self, mw: MotionWrench, b: int) -> Array:
-        return self._vertices(mw.offsets[b][mw.sticking[b]])
+        return self._vertices(mw.offsets[b][mw.sticking[b]], float(mw.theta[b]))
 
-    def _vertices(self, offsets: Array) -> Array:
+    def _vertices(self, offsets: Array, theta: float) -> Array:
         """Scaled wrench vertices (s, f, 3) of the friction polygons of sticking points at
-        ``offsets`` (s, 2) from the COM, object frame."""
+        ``offsets`` (s, 2) from the COM, object frame, with the object at orientation
+        ``theta``.
+
+        The polygon stands for an isotropic friction circle; its vertices are fixed in the
+        gripper frame and carried into the object frame (u R(theta)^T, row vectors), so
+        that a verdict does not depend on the frame the profile happens to be written in.
+        """
+        c, s = math.cos(theta), math.sin(theta)
+        polygon = self.polygon @ np.array([[c, s], [-s, c]])
         limit = np.full(len(offsets), self._slide_force)
-        return sticking_wrench_vertices(offsets, limit, self.polygon, self.rho)
+        return sticking_wrench_vertices(offsets, limit, polygon, self.rho)
 
     # ---------------------------------------------------------------- grasp hold
 
