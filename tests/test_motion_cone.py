@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from planner.mechanics.motion_cone import MotionCones, sphere_points
+from planner.mechanics.geometry import sphere_points
+from planner.mechanics.motion_cone import MotionCones
 from planner.mechanics.stable_push import StablePushModel
 from planner.scenario import builtin_names, load_scenario
 
@@ -134,7 +135,7 @@ def test_steering_never_returns_a_step_the_check_rejects(name):
     found = 0
     for q in in_grasp_poses(name, 10, seed=3):
         for d in rng.normal(size=(20, 3)):
-            steps = mc.steer(q, d / mc.metric)
+            steps = mc.steps(q, d / mc.metric)
             for p in np.flatnonzero(~np.isnan(steps[:, 0])):
                 found += 1
                 assert model.feasible_pushers(q, steps[p])[0, p], (q, d, p)
@@ -154,7 +155,7 @@ def test_steering_finds_nearly_the_closest_stable_motion():
         stable = model.feasible_pushers(np.repeat(q[None], len(u), axis=0), dq)
         for d in rng.normal(size=(10, 3)):
             d /= np.linalg.norm(d)
-            steps = mc.steer(q, d / mc.metric)
+            steps = mc.steps(q, d / mc.metric)
             for p in range(len(model.names)):
                 if not stable[:, p].any():
                     continue
@@ -167,3 +168,31 @@ def test_steering_finds_nearly_the_closest_stable_motion():
     # one the check rejects (turns about a point inside the patch, see above), steering
     # pulls in towards the set's interior and gives up more.
     assert np.median(excess) < 3.0 and np.percentile(excess, 75) < 6.0
+
+
+@pytest.mark.parametrize("name", ["t-shape", "square-prism-pivot"])
+def test_steer_takes_the_best_pusher_by_cosine_plus_preference(name):
+    """``steer`` (what the planner calls) against every pusher's own step (``steps``): its
+    step passes the check for the pusher it names, scores (cosine to the direction plus
+    that pusher's preference) within 0.02 of the best of them, and never names a pusher
+    the preference excludes."""
+    mc, model = cones_for(name)
+    rng = np.random.default_rng(11)
+    labels = len(model.names)
+    compared = 0
+    for q in in_grasp_poses(name, 6, seed=8):
+        for d in rng.normal(size=(10, 3)):
+            d /= np.linalg.norm(d)
+            preference = rng.choice([0.0, 0.3, -np.inf], size=labels, p=[0.6, 0.2, 0.2])
+            got = mc.steer(q, d / mc.metric, preference)
+            each = mc.steps(q, d / mc.metric)
+            cos = (each * mc.metric / STEP) @ d + preference
+            cos = np.where(np.isnan(cos), -np.inf, cos)
+            if got is None:
+                assert not np.isfinite(cos).any()
+                continue
+            p, dq = got
+            assert np.isfinite(preference[p]) and model.feasible_pushers(q, dq)[0, p]
+            assert float(dq * mc.metric / STEP @ d) + preference[p] >= cos.max() - 0.02
+            compared += 1
+    assert compared > 50

@@ -396,53 +396,92 @@ def test_core_switches_labels_only_where_rest_is_valid():
     assert not nowhere.plan(np.zeros(3), goal).found
 
 
+WEDGE = math.tan(math.radians(15))
+
+
+def wedge_motion_valid(q, dq):
+    """Label 0 steps within 15 degrees of +x, label 1 within 15 degrees of +z."""
+    dq = np.atleast_2d(dq)
+    along_x = (dq[:, 0] > 0) & (np.abs(dq[:, 1]) <= WEDGE * dq[:, 0] + 1e-15)
+    along_z = (dq[:, 1] > 0) & (np.abs(dq[:, 0]) <= WEDGE * dq[:, 1] + 1e-15)
+    return np.stack([along_x, along_z], axis=1)
+
+
+def wedge_steer(q, direction, preference):
+    """Rotates the direction into each label's wedge; the best cosine plus preference."""
+    a = math.atan2(direction[1], direction[0])
+    best, score = None, -np.inf
+    for label, axis in enumerate((0.0, math.pi / 2)):
+        off = (a - axis + math.pi) % (2 * math.pi) - math.pi
+        if abs(off) < math.pi / 2 and np.isfinite(preference[label]):
+            b = axis + max(-math.radians(15), min(math.radians(15), off))
+            if math.cos(a - b) + preference[label] > score:
+                best = (label, np.array([1e-3 * math.cos(b), 1e-3 * math.sin(b), 0.0]))
+                score = math.cos(a - b) + preference[label]
+    return best
+
+
+def wedge_valid(q):
+    return np.all((q >= -0.001) & (q <= 0.011), axis=1)
+
+
+WEDGE_SETTINGS = TRRTSettings(
+    rho=0.01,
+    max_switch_overs=99,
+    bounds_low=(0.0, 0.0, 0.0),
+    bounds_high=(0.01, 0.01, 0.0),
+    max_iterations=200,
+    time_limit=10.0,
+    goal_bias=1.0,
+)
+
+
 def test_generic_core_steers_into_what_the_labels_can_do():
-    """The same labels with a ``steer`` that rotates a direction into each label's
-    15-degree wedge. Extending only towards the goal (goal_bias 1), straight steps at 45
-    degrees never start; steered ones reach it, and every edge of the path is still one
-    that motion_valid accepts."""
-    cone = math.tan(math.radians(15))
-
-    def motion_valid(q, dq):
-        dq = np.atleast_2d(dq)
-        along_x = (dq[:, 0] > 0) & (np.abs(dq[:, 1]) <= cone * dq[:, 0] + 1e-15)
-        along_z = (dq[:, 1] > 0) & (np.abs(dq[:, 0]) <= cone * dq[:, 1] + 1e-15)
-        return np.stack([along_x, along_z], axis=1)
-
-    def steer(q, direction):
-        a = math.atan2(direction[1], direction[0])
-        out = np.full((2, 3), np.nan)
-        for label, axis in enumerate((0.0, math.pi / 2)):
-            off = (a - axis + math.pi) % (2 * math.pi) - math.pi
-            if abs(off) < math.pi / 2:
-                b = axis + max(-math.radians(15), min(math.radians(15), off))
-                out[label] = [1e-3 * math.cos(b), 1e-3 * math.sin(b), 0.0]
-        return out
-
-    settings = TRRTSettings(
-        rho=0.01,
-        max_switch_overs=99,
-        bounds_low=(0.0, 0.0, 0.0),
-        bounds_high=(0.01, 0.01, 0.0),
-        max_iterations=200,
-        time_limit=10.0,
-        goal_bias=1.0,
-    )
-
-    def valid(q):
-        return np.all((q >= -0.001) & (q <= 0.011), axis=1)
-
+    """Labels that move only within 15-degree wedges, with a ``steer`` that rotates a
+    direction into each label's wedge. Extending only towards the goal (goal_bias 1),
+    straight steps at 45 degrees never start; steered ones reach it, and every edge of
+    the path is still one that motion_valid accepts."""
     goal = np.array([0.01, 0.01, 0.0])
-    straight = TRRTStar(motion_valid, valid, 2, settings).plan(np.zeros(3), goal)
+    straight = TRRTStar(wedge_motion_valid, wedge_valid, 2, WEDGE_SETTINGS).plan(np.zeros(3), goal)
     assert not straight.found and straight.tree.size == 1
-    result = TRRTStar(motion_valid, valid, 2, settings, steer=steer).plan(np.zeros(3), goal)
+    core = TRRTStar(wedge_motion_valid, wedge_valid, 2, WEDGE_SETTINGS, steer=wedge_steer)
+    result = core.plan(np.zeros(3), goal)
     assert result.found and result.stats["steered"] > 0
     q = result.tree.q[result.path]
     for a, b, label in zip(q[:-1], q[1:], result.labels[1:], strict=True):
         n = max(1, math.ceil(np.linalg.norm(b - a) / 1e-3 - 1e-9))
-        assert motion_valid(np.repeat(a[None], n, 0), np.repeat(((b - a) / n)[None], n, 0))[
-            :, label
-        ].all()
+        steps = wedge_motion_valid(np.repeat(a[None], n, 0), np.repeat(((b - a) / n)[None], n, 0))
+        assert steps[:, label].all()
+
+
+def test_a_steered_extension_stops_when_the_time_budget_ends():
+    """A clock that advances 10 ms per mechanics call and a 0.1 s budget: after the budget
+    ends, at most the rest of one unit step (straight check, steer, re-check) runs,
+    although a steered extension may take up to 60 steps."""
+    clock = [0.0]
+    late: list[float] = []
+
+    def slow(f):
+        def call(*args):
+            if clock[0] >= 0.1:
+                late.append(clock[0])
+            clock[0] += 0.01
+            return f(*args)
+
+        return call
+
+    settings = dataclasses.replace(WEDGE_SETTINGS, time_limit=0.1, max_iterations=10**6)
+    core = TRRTStar(
+        slow(wedge_motion_valid),
+        wedge_valid,
+        2,
+        settings,
+        steer=slow(wedge_steer),
+        clock=lambda: clock[0],
+    )
+    result = core.plan(np.zeros(3), np.array([0.01, 0.01, 0.0]))
+    assert result.reason == "time limit" and result.stats["steered"] > 0
+    assert len(late) <= 3 and result.elapsed <= 0.1 + 0.03 + 1e-9
 
 
 def test_cli_plan_writes_a_plan_and_reports(tmp_path):

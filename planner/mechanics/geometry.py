@@ -13,6 +13,16 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+def sphere_points(n: int) -> Array:
+    """(n, 3) unit vectors spread evenly over the sphere (Fibonacci lattice): directions
+    of motion (dx, dz, rho dtheta) in the planner's metric, for probing all of them."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * k
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
 def rotation(theta: float) -> Array:
     """(2, 2) matrix taking object-frame (x, z) to gripper-frame (x, z)."""
     c, s = np.cos(theta), np.sin(theta)

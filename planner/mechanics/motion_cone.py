@@ -55,11 +55,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.mechanics.geometry import Array
+from planner.mechanics.geometry import Array, sphere_points
 from planner.mechanics.stable_push import StablePushModel
 
-# Points per face circle when looking for the closest stable motion on the boundary.
-_CIRCLE_SAMPLES = 192
+# Points per face circle when looking for the closest stable motion on the boundary (7.5
+# degrees apart on the chart's sphere); the chosen one is then refined on its circle.
+_CIRCLE_SAMPLES = 48
+# Refinement: this many points within one sample spacing either side.
+_REFINE = np.linspace(-1.0, 1.0, 17)
 # Fractions of the way from the boundary point to the cone's deepest probe tried, in
 # order, when the check rejects the boundary point itself.
 _PULL_IN = (0.01, 0.03, 0.07, 0.15)
@@ -92,15 +95,6 @@ _ANGLES = 2 * np.pi * np.arange(_CIRCLE_SAMPLES) / _CIRCLE_SAMPLES
 _COS, _SIN = np.cos(_ANGLES), np.sin(_ANGLES)
 
 
-def sphere_points(n: int) -> Array:
-    """(n, 3) unit vectors spread evenly over the sphere (Fibonacci lattice)."""
-    k = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * k / n
-    r = np.sqrt(1.0 - z * z)
-    phi = math.pi * (3.0 - math.sqrt(5.0)) * k
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
 @dataclass(frozen=True)
 class PatchLimitSurface:
     """Ellipsoidal limit surface of the finger patch about its centre (gripper frame)."""
@@ -121,15 +115,36 @@ class PatchLimitSurface:
 
 
 @dataclass(frozen=True)
+class Circles:
+    """The faces' circles ``{|y| = 1, a_j . y = b_j}`` on the chart's sphere:
+    ``centre + cos(phi) axis1 + sin(phi) axis2``, each (H, 3); ``face`` (H,) the face."""
+
+    centre: Array
+    axis1: Array
+    axis2: Array
+    face: Array
+
+    def points(self, angles: Array) -> Array:
+        """(H, K, 3) points at the angles (K,) (or (H, K): per circle) on every circle."""
+        a = np.broadcast_to(angles, (len(self.face), np.shape(angles)[-1]))
+        return (
+            self.centre[:, None, :]
+            + np.cos(a)[..., None] * self.axis1[:, None, :]
+            + np.sin(a)[..., None] * self.axis2[:, None, :]
+        )
+
+
+@dataclass(frozen=True)
 class Candidates:
     """Boundary and probe points of a pose's polyhedral sets (:meth:`PoseCone.boundary`)."""
 
     u: Array
-    """(C, 3) unit metric motions."""
+    """(C, 3) unit metric motions; the first ``H * _CIRCLE_SAMPLES`` lie on the circles."""
     ok: Array
     """(C, P) bool: inside pusher p's set."""
     deep: Array
     """(P, 3) the deepest probe of each pusher's set (NaN if empty)."""
+    circles: Circles
 
 
 @dataclass(frozen=True)
@@ -197,51 +212,75 @@ class PoseCone:
         every face's circle ``a_j . y = b_j``, the vertices where two circles cross, and
         fixed probes (the deepest of which is the set's interior point). Depends on the
         pose only, so it is computed once per pose and reused for every direction."""
-        y = np.concatenate([self._circle_points(), self._vertices(), self.probes])
-        # Faces are stored pusher after pusher: each pusher's worst slack is one reduceat.
-        worst = np.minimum.reduceat(self.slack(y), self.starts, axis=1)  # (C, P)
+        circles = self._circles()
+        y = np.concatenate([circles.points(_ANGLES).reshape(-1, 3), self._vertices(), self.probes])
+        worst = self._worst(y)
         ok = worst >= -1e-9 * np.abs(self.offsets).max(initial=1.0)
-        u = _unit(y @ self.from_chart.T)
+        u = self.motion(y)
         deep = u[np.argmax(worst, axis=0)]
         deep[~ok.any(axis=0)] = np.nan
-        return Candidates(u, ok, deep)
+        return Candidates(u, ok, deep, circles)
 
-    def closest(self, d: Array, boundary: Candidates | None = None) -> tuple[Array, Array]:
+    def _worst(self, y: Array) -> Array:
+        """(C, P) each pusher's smallest slack at chart points y (C, 3). Faces are stored
+        pusher after pusher, so that is one reduceat."""
+        return np.minimum.reduceat(self.slack(y), self.starts, axis=1)
+
+    def closest(self, d: Array, boundary: Candidates | None = None) -> tuple[Array, Array, Array]:
         """Per pusher, the motion of its polyhedral set closest (in angle, in the metric)
-        to the unit motion d (3,), and a deep interior motion to fall back towards:
-        ((P, 3), (P, 3)), NaN rows where the set is empty. The closest point is d itself
-        when d is inside, else one of the :meth:`boundary` points (48 per face circle:
-        within 4 degrees on the chart's sphere)."""
+        to the unit motion d (3,), a deep interior motion to fall back towards, and the
+        index of the closest among the boundary's points (-1 where it is d itself):
+        ((P, 3), (P, 3), (P,)), NaN rows where the set is empty. The closest point is d
+        when d is inside, else one of the :meth:`boundary` points (48 per face circle,
+        7.5 degrees apart on the chart's sphere; :meth:`refine` narrows it down)."""
         d = _unit(np.asarray(d, dtype=float))
         b = self.boundary() if boundary is None else boundary
         k = np.argmax(np.where(b.ok, (b.u @ d)[:, None], -np.inf), axis=0)
         near = b.u[k]
-        near[~b.ok.any(axis=0)] = np.nan
-        y = _unit(self.to_chart @ d)
-        inside = np.minimum.reduceat(self.slack(y[None]), self.starts, axis=1)[0] >= 0
+        empty = ~b.ok.any(axis=0)
+        near[empty] = np.nan
+        inside = self._worst(self.chart(d)[None])[0] >= 0
         near[inside] = d
-        return near, b.deep
+        k[inside | empty] = -1
+        return near, b.deep, k
 
-    def _circle_points(self) -> Array:
-        """(F * K, 3) points on each face's circle {|y| = 1, a.y = b} (empty faces skip)."""
+    def refine(self, d: Array, boundary: Candidates, near: Array, index: Array) -> Array:
+        """(P, 3) each pusher's closest motion ``near`` (P, 3) to d (3,) refined where it is
+        the boundary point ``index`` (P,) on a face circle: the best of the points within
+        one sample spacing either side on that circle that are inside the pusher's set."""
+        circles = boundary.circles
+        h, k = np.divmod(index, _CIRCLE_SAMPLES)
+        on = np.flatnonzero((index >= 0) & (h < len(circles.face)))
+        if not len(on):
+            return near
+        angles = (k[on, None] + _REFINE) * (2 * math.pi / _CIRCLE_SAMPLES)  # (R, K)
+        y = Circles(
+            circles.centre[h[on]], circles.axis1[h[on]], circles.axis2[h[on]], circles.face[h[on]]
+        ).points(angles)
+        worst = self._worst(y.reshape(-1, 3)).reshape(len(on), len(_REFINE), self.labels)
+        inside = worst[np.arange(len(on)), :, on] >= -1e-9 * np.abs(self.offsets).max(initial=1.0)
+        u = self.motion(y)
+        score = np.where(inside, u @ d, -np.inf)
+        best = np.argmax(score, axis=1)
+        out = near.copy()
+        found = np.isfinite(score[np.arange(len(on)), best])
+        out[on[found]] = u[np.arange(len(on)), best][found]
+        return out
+
+    def _circles(self) -> Circles:
+        """Every face's circle {|y| = 1, a.y = b} (faces whose plane misses the sphere
+        skip)."""
         a_norm = np.linalg.norm(self.faces, axis=1)
         c = self.offsets / np.maximum(a_norm, 1e-300)  # signed distance of the plane
-        hit = np.abs(c) < 1.0
-        if not hit.any():
-            return np.zeros((0, 3))
+        hit = np.flatnonzero(np.abs(c) < 1.0)
         n = self.faces[hit] / a_norm[hit, None]
         c = c[hit]
         # An orthonormal basis (e1, e2) of each plane's direction space.
         helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
         e1 = _unit(_cross(n, helper))
         e2 = _cross(n, e1)
-        r = np.sqrt(1.0 - c * c)
-        pts = (
-            c[:, None, None] * n[:, None, :]
-            + (r[:, None] * _COS)[..., None] * e1[:, None, :]
-            + (r[:, None] * _SIN)[..., None] * e2[:, None, :]
-        )
-        return pts.reshape(-1, 3)
+        r = np.sqrt(1.0 - c * c)[:, None]
+        return Circles(c[:, None] * n, r * e1, r * e2, hit)
 
     def _vertices(self) -> Array:
         """(V, 3) points where two faces' circles of one pusher cross on the sphere."""
@@ -333,30 +372,70 @@ class MotionCones:
             starts=self.starts,
         )
 
-    def steer(self, q: Array, direction: Array) -> Array:
-        """(P, 3) per pusher the stable unit step dq from pose q (3,) closest to the motion
-        ``direction`` (3,) (q coordinates), NaN rows where none was found.
+    def steer(
+        self, q: Array, direction: Array, preference: Array | None = None
+    ) -> tuple[int, Array] | None:
+        """The stable unit step from pose q (3,) closest to the motion ``direction`` (3,)
+        (q coordinates): ``(pusher, dq)`` maximising the cosine (in the metric) between dq
+        and the direction plus ``preference[pusher]`` ((P,); -inf excludes a pusher, 0 for
+        all when None); None when no allowed pusher has a stable step found.
 
-        The closest point of each pusher's polyhedral set (:meth:`PoseCone.closest`); if
-        the stable-push check rejects it (the limit surface is an approximation, and the
-        inertia term is left out), points on the arc from it towards the set's deepest
-        probe, nearest first. Every row returned passes the check for its pusher."""
+        Each pusher's closest point of its polyhedral set (:meth:`PoseCone.closest`,
+        refined on its face circle) bounds what the pusher can score; pushers are tried
+        best bound first, and a pusher is tried only while its bound beats the best step
+        found. If the stable-push check rejects the closest point (the limit surface is an
+        approximation, and the inertia term is left out), points on the way from it
+        towards the set's deepest probe are tried, nearest first. Every step returned
+        passes the check for its pusher."""
         q = np.asarray(q, dtype=float)
         d = _unit(np.asarray(direction, dtype=float) * self.metric)
-        out = np.full((self.labels, 3), np.nan)
+        pref = np.zeros(self.labels) if preference is None else np.asarray(preference, float)
         fresh = self._cached is None or (
             np.linalg.norm((q - self._cached[0]) * self.metric) > _REUSE * self.step
         )
         if fresh:
-            cone = self.at(q)
-            self._cached = (q.copy(), cone, cone.boundary())
-        todo = self._pull_in(q, d, out, *self._cached[1:])
-        if len(todo) and not fresh:
+            self._cache(q)
+        best = self._best(q, d, pref, *self._cached[1:])  # type: ignore[misc]
+        if best is None and not fresh:
             # The reused pose's sets were too far off here: once more, from this pose.
-            cone = self.at(q)
-            self._cached = (q.copy(), cone, cone.boundary())
-            self._pull_in(q, d, out, *self._cached[1:], only=todo)
+            self._cache(q)
+            best = self._best(q, d, pref, *self._cached[1:])  # type: ignore[misc]
+        return best
+
+    def steps(self, q: Array, direction: Array) -> Array:
+        """(P, 3) per pusher its own :meth:`steer` step, NaN rows where it has none."""
+        out = np.full((self.labels, 3), np.nan)
+        for p in range(self.labels):
+            only = np.where(np.arange(self.labels) == p, 0.0, -np.inf)
+            got = self.steer(q, direction, only)
+            if got is not None:
+                out[p] = got[1]
         return out
+
+    def _cache(self, q: Array) -> None:
+        cone = self.at(q)
+        self._cached = (q.copy(), cone, cone.boundary())
+
+    def _best(
+        self, q: Array, d: Array, pref: Array, cone: PoseCone, boundary: Candidates
+    ) -> tuple[int, Array] | None:
+        near, deep, index = cone.closest(d, boundary)
+        near = cone.refine(d, boundary, near, index)
+        bound = np.where(np.isnan(near[:, 0]), -np.inf, np.nan_to_num(near) @ d) + pref
+        best: tuple[int, Array] | None = None
+        best_score = -np.inf
+        for p in np.argsort(-bound, kind="stable"):
+            if not bound[p] > best_score:
+                break
+            for u in self._inward(cone, near[p], deep[p], int(p)):
+                dq = self.step * u / self.metric
+                # One motion at a time: the check's single-motion path is the fast one.
+                if self.model.feasible_pushers(q, dq)[0, p]:
+                    score = float(u @ d) + pref[p]
+                    if score > best_score:
+                        best, best_score = (int(p), dq), score
+                    break
+        return best
 
     def _inward(self, cone: PoseCone, near: Array, deep: Array, p: int) -> Iterator[Array]:
         """Motions (3,) from ``near`` into pusher p's set, nearest first: ``near``, then
@@ -380,32 +459,5 @@ class MotionCones:
         for f in _TOWARDS_DEEP:
             yield _unit(near * (1 - f) + deep * f)
 
-    def _pull_in(
-        self,
-        q: Array,
-        d: Array,
-        out: Array,
-        cone: PoseCone,
-        boundary: Candidates,
-        only: Array | None = None,
-    ) -> Array:
-        """Fill ``out`` (P, 3) with checked steps along the arc from each pusher's closest
-        point towards its deep point, nearest first. Returns the pushers left without."""
-        near, deep = cone.closest(d, boundary)
-        todo = np.flatnonzero(~np.isnan(near[:, 0]))
-        if only is not None:
-            todo = np.intersect1d(todo, only)
-        left = []
-        for p in todo:
-            for u in self._inward(cone, near[p], deep[p], p):
-                dq = self.step * u / self.metric
-                # One motion at a time: the check's single-motion path is the fast one.
-                if self.model.feasible_pushers(q, dq)[0, p]:
-                    out[p] = dq
-                    break
-            else:
-                left.append(p)
-        return np.asarray(left, dtype=int)
 
-
-__all__ = ["Candidates", "MotionCones", "PatchLimitSurface", "PoseCone", "sphere_points"]
+__all__ = ["Candidates", "Circles", "MotionCones", "PatchLimitSurface", "PoseCone"]

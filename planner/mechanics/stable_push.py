@@ -52,6 +52,9 @@ if TYPE_CHECKING:  # the scenario imports the mechanics, not the other way round
 
 # Friction values searched when measuring how much friction a push needs.
 _MAX_FRICTION = 10.0
+# Batches of at most this many motions on the continuous patch are checked one by one
+# (measured: 6 us a motion against 65 us a batch call).
+_ONE_BY_ONE = 8
 
 
 @dataclass(frozen=True)
@@ -212,35 +215,20 @@ class StablePushModel:
         """Motion wrenches for poses q (B, 3) and motions dq (B, 3)."""
         q = np.atleast_2d(q)
         dq = np.atleast_2d(dq)
-        h = self.h
-        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        c, s, cx, cz, v, w, vcx, vcz = self._com_motion(q, dq)
         pts = self.fingers.points  # (n, 2), gripper frame
-        # COM in the gripper frame: R(theta) com + (x, z)
-        cx = c * self.com[0] + s * self.com[1] + q[:, 0]
-        cz = -s * self.com[0] + c * self.com[1] + q[:, 1]
-        v = dq[:, :2] / h
-        w = dq[:, 2] / h
         # Velocity of the object's material at each finger point (twist about the origin).
         rx = pts[None, :, 0] - q[:, None, 0]
         rz = pts[None, :, 1] - q[:, None, 1]
         ux = v[:, None, 0] + w[:, None] * rz
         uz = v[:, None, 1] - w[:, None] * rx
         speed = np.sqrt(ux * ux + uz * uz)
-        vcx = v[:, 0] + w * (cz - q[:, 1])
-        vcz = v[:, 1] - w * (cx - q[:, 0])
         scale = np.sqrt(vcx * vcx + vcz * vcz) + self.rho * np.abs(w)
         dx = pts[None, :, 0] - cx[:, None]
         dz = pts[None, :, 1] - cz[:, None]
         if self.continuous:
-            # The patch's wrench for the twist about its centre, then carried to the COM.
             # A zero motion (no push) leaves the patch at rest: every point sticks.
-            pc = self.patch_center
-            twist = np.stack(
-                [v[:, 0] + w * (pc[1] - q[:, 1]), v[:, 1] - w * (pc[0] - q[:, 0]), w], 1
-            )
-            patch = self.motion_surface.friction_wrench(twist)
-            fsx, fsz = patch[:, 0], patch[:, 1]
-            tsy = patch[:, 2] + (pc[1] - cz) * fsx - (pc[0] - cx) * fsz
+            fsx, fsz, tsy = self._patch_friction(q, v, w, cx, cz)
             sticking = np.repeat((scale == 0.0)[:, None], len(pts), axis=1)
         else:
             sticking = speed <= self.stick_tolerance * scale[:, None]
@@ -248,16 +236,52 @@ class StablePushModel:
                 k = np.where(sticking, 0.0, -self._slide_force / speed)
             fx, fz = k * ux, k * uz
             fsx, fsz, tsy = fx.sum(1), fz.sum(1), (dz * fx - dx * fz).sum(1)
-        # Sliding friction + gravity - M a, gripper frame, about the COM.
-        gx = fsx - self.mass * vcx / h
-        gz = fsz - self.weight - self.mass * vcz / h
-        ty = tsy - self.inertia * w / h
-        # Forces into the object frame with R(theta)^T.
-        wrench = np.stack([c * gx - s * gz, s * gx + c * gz, ty / self.rho], axis=1)
+        wrench = self._object_wrench(c, s, fsx, fsz, tsy, vcx, vcz, w)
         offsets = np.stack(
             [c[:, None] * dx - s[:, None] * dz, s[:, None] * dx + c[:, None] * dz], -1
         )
         return MotionWrench(wrench, sticking, offsets, np.stack([ux, uz], axis=-1), q[:, 2])
+
+    def _patch_friction(
+        self, q: Array, v: Array, w: Array, cx: Array, cz: Array
+    ) -> tuple[Array, Array, Array]:
+        """The continuous patch's friction (fx, fz, ty about the COM at (cx, cz)), gripper
+        frame, (B,) each: its limit surface's wrench for the twist (v (B, 2), w (B,)) of
+        the object about its origin, taken at the patch centre, carried to the COM."""
+        pc = self.patch_center
+        twist = np.stack([v[:, 0] + w * (pc[1] - q[:, 1]), v[:, 1] - w * (pc[0] - q[:, 0]), w], 1)
+        patch = self.motion_surface.friction_wrench(twist)
+        fsx, fsz = patch[:, 0], patch[:, 1]
+        return fsx, fsz, patch[:, 2] + (pc[1] - cz) * fsx - (pc[0] - cx) * fsz
+
+    def _object_wrench(self, c, s, fsx, fsz, tsy, vcx, vcz, w) -> Array:
+        """(B, 3) scaled motion wrench: the finger friction (gripper frame, about the COM)
+        + gravity - M a, forces into the object frame with R(theta)^T."""
+        h = self.h
+        gx = fsx - self.mass * vcx / h
+        gz = fsz - self.weight - self.mass * vcz / h
+        ty = tsy - self.inertia * w / h
+        return np.stack([c * gx - s * gz, s * gx + c * gz, ty / self.rho], axis=1)
+
+    def _patch_motion_wrench(self, q: Array, dq: Array) -> Array:
+        """(B, 3) the scaled motion wrench on the continuous patch: :meth:`motion_wrench`'s
+        arithmetic without its per-finger-point outputs (the planner's hot path)."""
+        c, s, cx, cz, v, w, vcx, vcz = self._com_motion(q, dq)
+        fsx, fsz, tsy = self._patch_friction(q, v, w, cx, cz)
+        return self._object_wrench(c, s, fsx, fsz, tsy, vcx, vcz, w)
+
+    def _com_motion(self, q: Array, dq: Array) -> tuple[Array, ...]:
+        """Per motion (B,) each: cos and sin of theta, the COM (cx, cz) in the gripper
+        frame (R(theta) com + (x, z)), the object's twist about its origin (v (B, 2) and
+        w, per s: one step of length h), and the COM's velocity (vcx, vcz)."""
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        cx = c * self.com[0] + s * self.com[1] + q[:, 0]
+        cz = -s * self.com[0] + c * self.com[1] + q[:, 1]
+        v = dq[:, :2] / self.h
+        w = dq[:, 2] / self.h
+        vcx = v[:, 0] + w * (cz - q[:, 1])
+        vcz = v[:, 1] - w * (cx - q[:, 0])
+        return c, s, cx, cz, v, w, vcx, vcz
 
     # ---------------------------------------------------------------- feasibility
 
@@ -280,6 +304,14 @@ class StablePushModel:
         dq = np.asarray(dq, dtype=float)
         if q.size == 3 and dq.size == 3 and (not self.continuous or dq.any()):
             return self._feasible_one(q.reshape(3), dq.reshape(3))
+        q, dq = np.atleast_2d(q), np.atleast_2d(dq)
+        if self.continuous and dq.any(axis=1).all():
+            # No finger point sticks: the wrench alone decides (the planner's batches).
+            # A few motions cost less one by one than the batch's numpy calls do.
+            if len(q) == len(dq) <= _ONE_BY_ONE:
+                rows = [self._feasible_one(a, b) for a, b in zip(q, dq, strict=True)]
+                return np.concatenate(rows)
+            return self._all_sliding_stable(-self._patch_motion_wrench(q, dq))
         mw = self.motion_wrench(q, dq)
         required = -mw.wrench
         ok = self._all_sliding_stable(required)

@@ -9,11 +9,12 @@ Like OMPL, the planner knows nothing of pushing: it asks
   end there? (For pushing: the grasp alone holds the object at rest, so any pusher
   schedule, break-before-make included, keeps it.) Labels change only at such nodes, and
   only such nodes count as reaching the goal;
-- optionally ``steer(q, direction) -> (P, 3)``: per label, a unit step from q (3,) that
-  ``motion_valid`` accepts, as close as the label can come to ``direction`` (NaN rows for
-  labels with none); like OMPL's directed control sampler. With it, an extension whose
-  straight step fails takes the closest feasible step instead, and stops only where no
-  label can move towards its target.
+- optionally ``steer(q, direction, preference) -> (label, dq) | None``: a unit step dq
+  from q (3,) that ``motion_valid`` accepts for ``label``, maximising its cosine (in the
+  metric) with ``direction`` plus ``preference[label]`` ((P,), -inf: not that label), or
+  None; like OMPL's directed control sampler. With it, an extension whose straight step
+  fails takes the closest feasible step instead, and stops only where no label can move
+  towards its target.
 
 Which pusher is in contact is part of the search state: every node keeps, per label, the
 cheapest way found to arrive there pushing with that label (cost, parent node, parent's
@@ -34,11 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.mechanics.geometry import Array
+from planner.mechanics.geometry import Array, sphere_points
 
 MotionValidator = Callable[[Array, Array], Array]
 StateValidator = Callable[[Array], Array]
-Steer = Callable[[Array, Array], Array]
+Steer = Callable[[Array, Array, Array], "tuple[int, Array] | None"]
 
 NO_LABEL = -1
 # Unit steps of an extension checked per batch call after the first two.
@@ -248,6 +249,20 @@ class NearestNeighbors:
 
 
 @dataclass(frozen=True)
+class _Search:
+    """What one call of :meth:`TRRTStar.plan` grows towards."""
+
+    tree: Tree
+    nn: NearestNeighbors
+    goal: Array
+    goal_scale: float
+    """The start's distance to the goal: T-RRT's configuration cost is the distance to
+    the goal divided by it."""
+    deadline: float
+    """The planner's ``clock()`` at which the time budget ends."""
+
+
+@dataclass(frozen=True)
 class Blocked:
     """What kept the search from the goal, when the budget ended without a plan."""
 
@@ -282,15 +297,6 @@ class TRRTResult:
     """Set when the budget (time, iterations, nodes) ended without a plan."""
 
 
-def sphere_directions(n: int) -> Array:
-    """(n, 3) unit vectors spread evenly over the sphere (Fibonacci lattice)."""
-    k = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * k / n
-    r = np.sqrt(1.0 - z * z)
-    phi = math.pi * (3.0 - math.sqrt(5.0)) * k
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
 class TRRTStar:
     """The planner core. ``plan(start, goal)`` grows a tree and returns the best path."""
 
@@ -302,8 +308,11 @@ class TRRTStar:
         settings: TRRTSettings,
         rest_valid: StateValidator | None = None,
         steer: Steer | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ):
         self.motion_valid = motion_valid
+        self.clock = clock
+        """Seconds, for the time budget (a test may pass its own)."""
         self.state_valid = state_valid
         self.rest_valid = rest_valid
         self.steer = steer
@@ -348,12 +357,15 @@ class TRRTStar:
         costs (..., P): keep the label, or switch over from the cheapest one where the
         node allows it (``rest`` (...,) bool, see ``rest_valid``).
         Returns (cost (..., P), parent label (..., P), switches (..., P))."""
-        p = self.labels
-        change = np.where(np.asarray(rest)[..., None, None], self.s.switch_cost, np.inf)
-        switch = cost[..., None, :] + np.where(np.eye(p, dtype=bool), 0.0, change)  # [.., l, l']
-        from_label = np.argmin(switch, axis=-1)
-        leave = np.take_along_axis(switch, from_label[..., None], axis=-1)[..., 0]
-        sw = np.take_along_axis(switches, from_label, axis=-1) + (from_label != np.arange(p))
+        # The cheapest label m to switch over from; every label either keeps its own cost
+        # or takes m's plus a switch-over, whichever is less (its own on a tie).
+        m = np.argmin(cost, axis=-1)[..., None]
+        switched = np.take_along_axis(cost, m, axis=-1)
+        switched = switched + np.where(np.asarray(rest)[..., None], self.s.switch_cost, np.inf)
+        keep = cost <= switched
+        leave = np.where(keep, cost, switched)
+        from_label = np.where(keep, np.arange(self.labels), m)
+        sw = np.where(keep, switches, np.take_along_axis(switches, m, axis=-1) + 1)
         return leave, from_label, sw
 
     # ------------------------------------------------------------- edges
@@ -363,14 +375,13 @@ class TRRTStar:
         steps; all sub-steps of all edges are checked in one batch."""
         lengths = self.distance(starts, ends)
         n_sub = np.maximum(1, np.ceil(lengths / self.s.step - 1e-9)).astype(int)
+        first = np.concatenate([[0], np.cumsum(n_sub)[:-1]])
         owner = np.repeat(np.arange(len(starts)), n_sub)
-        frac0 = np.concatenate([np.arange(n) / n for n in n_sub])
         delta = (ends - starts) / n_sub[:, None]
-        q = starts[owner] + frac0[:, None] * (ends - starts)[owner]
-        ok = self.motion_valid(q, delta[owner])
-        out = np.ones((len(starts), self.labels), dtype=bool)
-        np.logical_and.at(out, owner, ok)
-        return out
+        # Sub-step k of edge e starts at starts[e] + k delta[e].
+        k = np.arange(len(owner)) - first[owner]
+        ok = self.motion_valid(starts[owner] + k[:, None] * delta[owner], delta[owner])
+        return np.logical_and.reduceat(ok, first, axis=0)
 
     # ------------------------------------------------------------- main loop
 
@@ -384,14 +395,16 @@ class TRRTStar:
         s = self.s
         start = np.asarray(start, dtype=float)
         goal = np.asarray(goal, dtype=float)
-        t0 = time.perf_counter()
+        t0 = self.clock()
         tree = Tree(self.labels)
         nn = NearestNeighbors(s.rho)
         tree.add(start)
         tree.cost[0] = 0.0  # the first push is no switch-over, whichever pusher
         nn.add(start)
         low, high = np.asarray(s.bounds_low), np.asarray(s.bounds_high)
-        goal_scale = max(float(self.distance(start, goal)), s.step)
+        run = _Search(
+            tree, nn, goal, max(float(self.distance(start, goal)), s.step), t0 + s.time_limit
+        )
         goal_nodes: list[int] = []
         self._goal_nodes = goal_nodes
         best: tuple[int, int] | None = None
@@ -421,7 +434,7 @@ class TRRTStar:
             if best is None or best_key(node, lab) < best_key(*best):
                 best = (node, lab)
                 n_sw, c = best_key(node, lab)
-                history.append((time.perf_counter() - t0, it, c, n_sw, tree.size))
+                history.append((self.clock() - t0, it, c, n_sw, tree.size))
 
         def report(done: bool = False) -> None:
             nonlocal reported, last_report
@@ -432,7 +445,7 @@ class TRRTStar:
                 Progress(
                     iteration=it,
                     nodes=tree.size,
-                    elapsed=time.perf_counter() - t0,
+                    elapsed=self.clock() - t0,
                     best_cost=None if best is None else best_key(*best)[1],
                     best_switch_overs=None if best is None else best_key(*best)[0],
                     temperature=self.temperature,
@@ -442,7 +455,7 @@ class TRRTStar:
                 )
             )
             reported = tree.size
-            last_report = time.perf_counter()
+            last_report = self.clock()
 
         if not self.state_valid(goal[None])[0] or not self._rest(goal):
             reason = "invalid goal"  # no search can end there
@@ -451,7 +464,7 @@ class TRRTStar:
             if best is not None and best_key(*best)[0] <= s.max_switch_overs:
                 reason = "goal reached"
                 break
-            now = time.perf_counter()
+            now = self.clock()
             if now - t0 >= s.time_limit:
                 reason = "time limit"
                 break
@@ -502,14 +515,15 @@ class TRRTStar:
                 else s.steer_rate
             )
             steered = self.steer is not None and self.rng.random() < rate
-            for node in self._extend(tree, nn, parent, target, goal, goal_scale, only, steered):
+            extend = self._extend_steered if steered else self._extend
+            for node in extend(run, parent, target, only):
                 if self.in_goal(tree.q[node], goal) and tree.rest[node]:
                     goal_nodes.append(node)
 
         update_best()
         if on_progress is not None:
             report(done=True)
-        elapsed = time.perf_counter() - t0
+        elapsed = self.clock() - t0
         stats = dict(self.stats)
         if best is None:
             budget = reason in ("time limit", "iteration limit", "node limit")
@@ -523,7 +537,7 @@ class TRRTStar:
         (and straight at the goal), and find the node nearest the goal."""
         root = tree.q[0]
         axes = np.concatenate([np.eye(3), -np.eye(3)])
-        dirs = np.concatenate([sphere_directions(256), axes, [(goal - root) * self.scale]])
+        dirs = np.concatenate([sphere_points(256), axes, [(goal - root) * self.scale]])
         dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-300)
         dq = self.s.step * dirs / self.scale
         feasible = self.motion_valid(np.repeat(root[None], len(dq), axis=0), dq)
@@ -541,22 +555,13 @@ class TRRTStar:
         return Blocked(kind, tree.q[i].copy(), float(d[i]), moving)
 
     def _extend(
-        self,
-        tree: Tree,
-        nn: NearestNeighbors,
-        parent: int,
-        target: Array,
-        goal: Array,
-        goal_scale: float,
-        only: int | None = None,
-        steered: bool = False,
+        self, run: _Search, parent: int, target: Array, only: int | None = None
     ) -> list[int]:
         """Take unit steps from ``parent`` towards ``target`` while each passes the
-        transition test, keeps the grasp and is a stable push (Algorithm 1's inner loop).
-        Returns the nodes added."""
-        if steered:
-            return self._extend_steered(tree, nn, parent, target, goal, goal_scale, only)
+        transition test, keeps the grasp and is a stable push (Algorithm 1's inner loop),
+        until the budget ends. Returns the nodes added."""
         s = self.s
+        tree = run.tree
         q0 = tree.q[parent].copy()
         total = float(self.distance(q0, target))
         if total < 1e-12:
@@ -564,10 +569,12 @@ class TRRTStar:
         n_steps = min(math.ceil(total / s.step - 1e-9), s.max_extend_steps)
         frac = np.minimum(np.arange(n_steps + 1) * s.step / total, 1.0)
         chain = q0 + frac[:, None] * (target - q0)
-        goal_cost = self.distance(chain, goal) / goal_scale
+        goal_cost = self.distance(chain, run.goal) / run.goal_scale
         added: list[int] = []
         checked = 0  # steps [0, checked) have grasp and mechanics verdicts
         for k in range(n_steps):
+            if self.clock() >= run.deadline:
+                break
             if not self._transition_test(goal_cost[k + 1] - goal_cost[k]):
                 break
             if k == checked:
@@ -587,45 +594,48 @@ class TRRTStar:
             if not labels.any():
                 self.stats["not_stable"] += 1
                 break
-            # Only labels the parent can be left with: where it is no rest_valid
-            # configuration, the one it was reached with.
-            leave = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[0]
-            labels = labels & np.isfinite(leave)
-            if not labels.any():
-                self.stats["no_switch_here"] += 1
+            labels = self._leaving(tree, parent, labels)
+            if labels is None:
                 break
             self.stats["steps_added"] += 1
-            parent = self._connect(tree, nn, parent, chain[k + 1], labels)
+            parent = self._connect(tree, run.nn, parent, chain[k + 1], labels)
             added.append(parent)
             if tree.size >= s.max_nodes:
                 break
         return added
 
+    def _leaving(self, tree: Tree, parent: int, labels: Array) -> Array | None:
+        """Of ``labels`` (P,) those ``parent`` can be left with: where it is no rest_valid
+        configuration, only the one it was reached with (None if that leaves none)."""
+        leave = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[0]
+        labels = labels & np.isfinite(leave)
+        if not labels.any():
+            self.stats["no_switch_here"] += 1
+            return None
+        return labels
+
     def _extend_steered(
-        self,
-        tree: Tree,
-        nn: NearestNeighbors,
-        parent: int,
-        target: Array,
-        goal: Array,
-        goal_scale: float,
-        only: int | None = None,
+        self, run: _Search, parent: int, target: Array, only: int | None = None
     ) -> list[int]:
         """:meth:`_extend` with steering: each unit step goes straight at ``target`` if
-        some label can make it, else takes the label's feasible step closest to that
-        direction (``steer``); the branch stops where no label can move towards the
-        target, at the transition test, or where the grasp is lost."""
+        some label can make it, else takes the feasible step closest to that direction
+        (``steer``, the branch's own label preferred); the branch stops where no label can
+        move towards the target, at the transition test, where the grasp is lost, or when
+        the budget ends."""
         s = self.s
+        tree = run.tree
         allowed = np.ones(self.labels, dtype=bool)
         if only is not None:
             allowed = np.arange(self.labels) == only
         q = tree.q[parent].copy()
-        cost = float(self.distance(q, goal)) / goal_scale
+        cost = float(self.distance(q, run.goal)) / run.goal_scale
         added: list[int] = []
         # The label the branch pushes with: steering keeps it unless another label gets
         # much nearer the target direction (each change is a switch-over).
         current = tree.best_label(parent) if np.isfinite(tree.cost[parent]).any() else -1
         for _ in range(s.steer_max_steps):
+            if self.clock() >= run.deadline:
+                break
             gap = target - q
             dist = float(self.distance(q, target))
             if dist < 1e-6 * s.step:
@@ -634,32 +644,37 @@ class TRRTStar:
             dq = gap * (length / dist)
             labels = self.motion_valid(q, dq)[0] & allowed
             if not labels.any():
-                steps = self.steer(q, gap)  # type: ignore[misc]
-                ok = allowed & ~np.isnan(steps[:, 0])
-                if not ok.any():
+                preference = np.where(allowed, 0.0, -np.inf)
+                if current >= 0:
+                    preference[current] += _KEEP_LABEL_BONUS
+                got = self.steer(q, gap, preference)  # type: ignore[misc]
+                if got is None:
                     self.stats["not_stable"] += 1
                     break
-                toward = (steps * self.scale) @ (gap * self.scale) / (s.step * dist)
-                score = toward + _KEEP_LABEL_BONUS * (np.arange(self.labels) == current)
-                best = int(np.argmax(np.where(ok, score, -np.inf)))
-                if toward[best] <= s.steer_min_progress:
+                step = got[1]
+                toward = float((step * self.scale) @ (gap * self.scale)) / (s.step * dist)
+                if toward <= s.steer_min_progress:
                     self.stats["no_progress"] += 1
                     break
-                dq = steps[best] * (length / s.step)
+                dq = step * (length / s.step)
+                # Every label that can make the step (and the shortened last one).
                 labels = self.motion_valid(q, dq)[0] & allowed
-                if not labels.any():  # the shortened last step
+                if not labels.any():
                     self.stats["not_stable"] += 1
                     break
                 self.stats["steered"] += 1
             q_new = q + dq
-            new_cost = float(self.distance(q_new, goal)) / goal_scale
+            new_cost = float(self.distance(q_new, run.goal)) / run.goal_scale
             if not self._transition_test(new_cost - cost):
                 break
             if not self.state_valid(q_new[None])[0]:
                 self.stats["grasp_lost"] += 1
                 break
+            labels = self._leaving(tree, parent, labels)
+            if labels is None:
+                break
             self.stats["steps_added"] += 1
-            parent = self._connect(tree, nn, parent, q_new, labels)
+            parent = self._connect(tree, run.nn, parent, q_new, labels)
             added.append(parent)
             q, cost = q_new, new_cost
             if current < 0 or not labels[current]:
