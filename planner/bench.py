@@ -124,7 +124,7 @@ def run_trial(
     return trial, plan
 
 
-def _progress(done: int, total: int, label: str) -> None:
+def show_progress(done: int, total: int, label: str) -> None:
     if not sys.stderr.isatty():
         return
     width = 30
@@ -133,6 +133,20 @@ def _progress(done: int, total: int, label: str) -> None:
     if done == total:
         sys.stderr.write("\n")
     sys.stderr.flush()
+
+
+def load_models(names: list[str]) -> list[tuple[Scenario, StablePushModel]] | None:
+    """Each named scenario and its mechanics with the planner's margin, all loaded before
+    any planning; None, after saying why, if one cannot be."""
+    out = []
+    for name in names:
+        try:
+            scenario = load_scenario(name)
+        except (FileNotFoundError, ValueError) as exc:
+            print(f"prepush bench: error: {exc}", file=sys.stderr)
+            return None
+        out.append((scenario, StablePushModel(scenario, margin=scenario.spec.planner.margin)))
+    return out
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -152,27 +166,24 @@ def run_bench(args: argparse.Namespace) -> int:
     total = len(names) * args.trials * len(getattr(args, "steer", None) or [None])
     done = 0
     started = time.perf_counter()
-    for name in names:
-        try:
-            scenario = load_scenario(name)
-        except (FileNotFoundError, ValueError) as exc:
-            print(f"prepush bench: error: {exc}", file=sys.stderr)
-            return 2
-        model = StablePushModel(scenario, margin=scenario.spec.planner.margin)
+    loaded = load_models(names)
+    if loaded is None:
+        return 2
+    for name, (scenario, model) in zip(names, loaded, strict=True):
         # Several --steer values: each seed with each in turn (side by side), a row each.
         steers = getattr(args, "steer", None) or [None]
         label = {st: name if st is None else f"{name} [{st}]" for st in steers}
         by_steer = {st: Row(label[st], tuple(scenario.spec.goal), paper.get(name)) for st in steers}
         for seed in range(args.trials):
             for steer, row in by_steer.items():
-                _progress(done, total, f"{row.name} seed {seed}")
+                show_progress(done, total, f"{row.name} seed {seed}")
                 trial, plan = run_trial(scenario, model, seed, steer)
                 if verify is not None:
                     trial.replay, trial.replay_gap = verify(plan)
                 row.trials.append(trial)
                 done += 1
         rows.extend(by_steer.values())
-    _progress(total, total, "done")
+    show_progress(total, total, "done")
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(format_table(rows, verify=args.verify))
     print(

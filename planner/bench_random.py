@@ -30,10 +30,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from planner.bench import load_models, show_progress
 from planner.mechanics.stable_push import StablePushModel
 from planner.plan import recheck
 from planner.planning import plan_regrasp
-from planner.scenario import Scenario, builtin_names, load_scenario, patch_on_profile
+from planner.scenario import Scenario, builtin_names, patch_on_profile
 
 
 def random_goals(
@@ -175,24 +176,19 @@ def run_random_bench(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     total = len(names) * args.random * len(steers)
     done = 0
-    for name in names:
-        try:
-            scenario = load_scenario(name)
-        except (FileNotFoundError, ValueError) as exc:
-            print(f"prepush bench: error: {exc}", file=sys.stderr)
-            return 2
-        model = StablePushModel(scenario, margin=scenario.spec.planner.margin)
+    loaded = load_models(names)
+    if loaded is None:
+        return 2
+    for name, (scenario, model) in zip(names, loaded, strict=True):
         for k, goal in enumerate(random_goals(scenario, args.random, seed=args.goal_seed)):
             for steer in steers:
-                if sys.stderr.isatty():
-                    sys.stderr.write(f"\r{done}/{total} {name} goal {k} {steer:8s}")
+                show_progress(done, total, f"{name} goal {k} {steer or ''}")
                 trial, plan = run_random_trial(scenario, model, k, goal, steer, args.budget)
                 if replay_summary is not None and trial.planned:
                     trial.replay = replay_summary(plan)["verdict"]
                 rows.setdefault((name, trial.steer), []).append(trial)
                 done += 1
-    if sys.stderr.isatty():
-        sys.stderr.write("\n")
+    show_progress(total, total, "done")
     print(format_random_table(rows, verify=args.verify))
     print(
         f"\n{total} plans in {time.perf_counter() - started:.1f} s; goals within "

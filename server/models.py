@@ -21,7 +21,7 @@ from pydantic import (
 )
 
 from planner.mesh import MeshReport
-from planner.plan import Plan
+from planner.plan import Blocked, Plan
 from planner.scenario import (
     FrictionCoefficient,
     GripForce,
@@ -253,6 +253,9 @@ class PlanSummary(BaseModel):
     cost: float | None = None
     final_position_error_m: float | None = None
     final_angle_error_rad: float | None = None
+    blocked: Blocked | None = Field(
+        None, description="When no plan was found in the budget: what blocked the search."
+    )
 
 
 class Job(BaseModel):

@@ -657,6 +657,7 @@ def plan_summary(plan: dict[str, Any]) -> dict[str, Any]:
         "cost": finite(plan.get("cost")),
         "final_position_error_m": finite(err.get("position_m")),
         "final_angle_error_rad": finite(err.get("angle_rad")),
+        "blocked": plan.get("blocked"),
     }
 
 

@@ -57,6 +57,10 @@ def test_events_stream_while_running(api):
     done = events[-1][1]
     assert done["status"] == "done"
     assert done["summary"]["found"] is False
+    # What blocked the search, in the summary as in the reason.
+    blocked = done["summary"]["blocked"]
+    assert blocked["kind"] == "stalled" and blocked["message"] in done["summary"]["reason"]
+    assert f"{blocked['position_m'] * 1e3:.1f} mm" in done["summary"]["reason"]
     job = wait_for_job(api, job_id)
     assert job["plan"]["reason"] == done["summary"]["reason"]
     # A finished job's stream is its status and the end.

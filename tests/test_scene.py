@@ -339,3 +339,23 @@ def test_add_does_not_put_the_new_pusher_on_the_selected_one(scene):
     assert (new.get("segment"), new.get("point")) not in geometry
     scene.post("load", SCENARIO)
     wait_finished(scene, st["job"])
+
+
+def test_the_status_line_says_what_blocked_the_search(scene):
+    """A goal the pushers cannot reach (conftest.UNREACHABLE): the status line (and the
+    stats panel) say where the tree stalled, in the planner's words, as the CLI and the
+    API's summary do."""
+    from conftest import UNREACHABLE_GOAL, UNREACHABLE_SCENARIO
+
+    spec = dict(UNREACHABLE_SCENARIO, goal=UNREACHABLE_GOAL)
+    spec["planner"] = dict(spec["planner"], time_limit=1.0)
+    job = settled(scene)["job"]
+    scene.post("upload", SimpleNamespace(name="u.json", content=json.dumps(spec).encode()))
+    st = wait_finished(scene, job)
+    assert st["found"] is False
+    assert st["reason"].startswith("time limit: tree stalled") and " mm and " in st["reason"]
+    blocked = st["reason"].partition(": ")[2]
+    assert "no plan" in scene.gui.status.content and blocked in scene.gui.status.content
+    assert f"stopped by: {st['reason']}" in scene.gui.stats.content
+    scene.post("load", SCENARIO)
+    wait_finished(scene, st["job"])
