@@ -85,6 +85,9 @@ class TRRTSettings:
     steer_rate: float = 0.0
     """... of random extensions (exploring: steering them grows long curved branches
     that cost time and rarely help; measured with benchmarks/bench_steer.py)."""
+    steer_improve_rate: float = 0.0
+    """... of every extension once a plan exists: improving it is about switch-overs,
+    which straight pushes save (on Table II's pivot, steering on grew 40% more nodes)."""
     steer_max_steps: int = 60
     """Unit steps a steered extension may take."""
     steer_min_progress: float = 0.0
@@ -514,6 +517,8 @@ class TRRTStar:
                 if u < s.goal_bias + s.goal_region_bias
                 else s.steer_rate
             )
+            if best is not None:
+                rate = s.steer_improve_rate
             steered = self.steer is not None and self.rng.random() < rate
             extend = self._extend_steered if steered else self._extend
             for node in extend(run, parent, target, only):
@@ -631,8 +636,12 @@ class TRRTStar:
         cost = float(self.distance(q, run.goal)) / run.goal_scale
         added: list[int] = []
         # The label the branch pushes with: steering keeps it unless another label gets
-        # much nearer the target direction (each change is a switch-over).
-        current = tree.best_label(parent) if np.isfinite(tree.cost[parent]).any() else -1
+        # much nearer the target direction (each change is a switch-over). None where
+        # several are as cheap (the start): the first steered step picks one.
+        cost_in = tree.cost[parent]
+        current = tree.best_label(parent) if np.isfinite(cost_in).any() else -1
+        if current >= 0 and (cost_in <= cost_in[current] + 1e-12).sum() > 1:
+            current = -1
         for _ in range(s.steer_max_steps):
             if self.clock() >= run.deadline:
                 break
@@ -647,11 +656,14 @@ class TRRTStar:
                 preference = np.where(allowed, 0.0, -np.inf)
                 if current >= 0:
                     preference[current] += _KEEP_LABEL_BONUS
+                    if tree.switches[parent, current] >= s.max_switch_overs:
+                        # Another switch-over would make no plan the search may stop at.
+                        preference[np.arange(self.labels) != current] = -np.inf
                 got = self.steer(q, gap, preference)  # type: ignore[misc]
                 if got is None:
                     self.stats["not_stable"] += 1
                     break
-                step = got[1]
+                current, step = got
                 toward = float((step * self.scale) @ (gap * self.scale)) / (s.step * dist)
                 if toward <= s.steer_min_progress:
                     self.stats["no_progress"] += 1
