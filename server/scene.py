@@ -267,7 +267,7 @@ class LiveScene:
         """A change: cancel the running plan now, re-plan after a quiet DEBOUNCE_S. The
         shown outcome is stale until the new plan starts (for good when re-planning is off)."""
         self._edit_time = time.perf_counter()
-        self._set_status(stale=True)
+        self._set_status(stale=True, replan=bool(self.gui.auto.value))
         if self.gui.auto.value:
             self.worker.cancel()
             self._deadline = self._edit_time + DEBOUNCE_S
@@ -358,7 +358,8 @@ class LiveScene:
             c = [h.cost for h in plan.history] + [plan.history[-1].cost]
             self.gui.cost_plot.data = (np.asarray(t), np.asarray(c))
             self.gui.cost_plot.visible = True
-        if plan.found:
+        if plan.found and not self.status.get("stale"):
+            # (a plan for settings changed since it was asked for is not played on them)
             self._load_playback(plan)
         stopped = stopped_by == "user"
         reason = "first plan (stop at first plan)" if stopped_by == "first plan" else plan.reason

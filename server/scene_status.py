@@ -88,10 +88,8 @@ def status_line(status: dict[str, Any]) -> str:
     else:
         head = "**idle**"
     if status.get("stale") and state != "planning":
-        head = (
-            "**stale**: the settings changed since this outcome "
-            "(re-planning…, or press Plan)\n\n" + head
-        )
+        todo = "re-planning…" if status.get("replan") else "press Plan to re-plan"
+        head = f"**stale**: the settings changed since this outcome ({todo})\n\n" + head
     if status.get("goal_refused"):
         head += (
             f"\n\n⚠ **goal refused** (red ghost): {status['goal_refused']}; "

@@ -238,13 +238,21 @@ def test_outcome_in_words_stale_and_the_goal_verdict(scene):
         st = scene.state()
         assert st["scenario"] and scene.scenario.spec.planner.seed == 7
         assert st["stale"] is True and st["job"] == job
-        assert "stale" in scene.gui.status.content
+        assert "stale" in scene.gui.status.content and "press Plan" in scene.gui.status.content
         assert "plan found" in scene.gui.status.content  # the old outcome, marked stale
+        # A plan asked for, then the settings changed before it came back: its outcome is
+        # stale and it is not played on the new settings.
+        scene.post("plan")
+        scene.post("edit", {"planner": {"seed": 8}})
+        st = wait_finished(scene, job)
+        assert st["found"] and st["stale"] is True
+        assert len(scene.poses) == 0 and scene.gui.play.disabled
     finally:
         scene.gui.auto.value = True
     scene.post("plan")
-    st = wait_finished(scene, job)
+    st = wait_finished(scene, st["job"])
     assert st["stale"] is False and "stale" not in scene.gui.status.content
+    assert len(scene.poses) >= 2
 
     # a goal off the grasp is refused by the scenario's validation: said, and put back
     goal = list(scene.scenario.goal)
