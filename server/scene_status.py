@@ -63,6 +63,10 @@ def reason_words(status: dict[str, Any], scenario: Scenario) -> str:
     return reason  # the planner's own words (goal refused, search blocked, ...)
 
 
+def _switch_overs(n) -> str:
+    return f"{n} switch-over" + ("" if n == 1 else "s")
+
+
 def status_line(status: dict[str, Any]) -> str:
     """One markdown line: planning / plan found / no plan and why / stale."""
     state = status.get("state", "idle")
@@ -71,15 +75,16 @@ def status_line(status: dict[str, Any]) -> str:
     t = status.get("planning_time_s") or 0.0
     if state in ("planning", "stopping"):
         best = status.get("best_cost")
-        extra = "" if best is None else f", a plan with {status.get('switch_overs')} switch-overs"
+        extra = "" if best is None else f", a plan with {_switch_overs(status.get('switch_overs'))}"
         head = f"**planning…** {t:.2f} s, {status.get('nodes', 0)} nodes{extra}"
     elif state == "error":
         head = f"⚠ **error**: {why}"
     elif status.get("found"):
         pushes = status.get("pushes") or []
         head = (
-            f"✓ **plan found**: {len(pushes)} pushes ({' → '.join(pushes)}), "
-            f"{status.get('switch_overs')} switch-overs, {t * 1e3:.0f} ms"
+            f"✓ **plan found**: {len(pushes)} push{'' if len(pushes) == 1 else 'es'} "
+            f"({' → '.join(pushes)}), "
+            f"{_switch_overs(status.get('switch_overs'))}, {t * 1e3:.0f} ms"
         )
         if why:
             head += f" — {why}"
