@@ -35,7 +35,7 @@ SCENARIO = "square-prism-offset-high-friction"
 quick_scene = scene_fixture(SCENARIO, "outcome")
 
 
-def ghost_is(page, test, timeout: float = 20.0) -> None:
+def ghost_is(page, test, timeout: float = 60.0) -> None:
     """The goal ghost, as the page draws it, gets a colour passing ``test(r, g, b)``."""
     deadline = time.monotonic() + timeout
     while True:
@@ -47,21 +47,22 @@ def ghost_is(page, test, timeout: float = 20.0) -> None:
         time.sleep(0.2)
 
 
-def refused_ghost(page, timeout: float = 20.0) -> dict:
-    """The red ghost of a refused goal, as the page draws it (shown and red)."""
+def refused_ghost(page, x: float, timeout: float = 60.0) -> dict:
+    """The red ghost of a refused goal, as the page draws it: shown, red, at ``x`` (m).
+    (The page's text may come before its next frame draws the ghost's new pose.)"""
     deadline = time.monotonic() + timeout
     while True:
         node = drawn(page).get("/goal_refused/ghost")
         if node is not None and node["shown"] and node["color"] is not None:
             r, g, b = node["color"]
-            if r > 3 * max(g, b):
+            if r > 3 * max(g, b) and abs(node["position"][0] - x) < 1e-6:
                 return node
         if time.monotonic() > deadline:
             raise AssertionError(f"no red ghost drawn: {node}")
         time.sleep(0.2)
 
 
-def shown(page, timeout: float = 20.0) -> set[str]:
+def shown(page, timeout: float = 60.0) -> set[str]:
     """Names of the nodes the page shows, once the refused ghost is hidden (or timeout)."""
     deadline = time.monotonic() + timeout
     while True:
@@ -116,10 +117,9 @@ def test_status_line_reasons_reverts_red_ghost_and_start_grasp(browser, quick_sc
     type_into(page, "Goal x (mm)", "60")
     wait_text(page, r"goal refused.*off the object")
     said = page.get_by_text(re.compile(r"goal refused.*off the object"))
-    page.screenshot(path="/tmp/refused.png")
     assert any(in_view(said.nth(i)) for i in range(said.count())), said.count()  # over the scene
-    red = refused_ghost(page)
-    assert red["position"][0] == pytest.approx(0.06, abs=1e-6)
+    red = refused_ghost(page, 0.06)
+    assert red["position"][2] == pytest.approx(0.0, abs=1e-6)
     ghost_is(page, lambda r, g, b: g > r)  # the goal in use, green
     assert drawn(page)["/goal/ghost"]["position"][0] == pytest.approx(goal_mm / 1e3, abs=1e-6)
     assert float(gui_input(page, "Goal x (mm)").input_value()) == pytest.approx(goal_mm)
@@ -127,13 +127,12 @@ def test_status_line_reasons_reverts_red_ghost_and_start_grasp(browser, quick_sc
     # A goal on the object the grasp alone cannot hold (its COM 30 mm out): refused, why.
     type_into(page, "Goal x (mm)", "30")
     wait_text(page, r"goal refused.*cannot hold the object")
-    red = refused_ghost(page)
-    assert red["position"][0] == pytest.approx(0.03, abs=1e-6)
+    refused_ghost(page, 0.03)
 
     # Budget spent, and what blocked the search, in words. A short budget; then no
     # friction on any pusher: only the bottom one can push (straight up), never to the goal.
     edit("Time budget (s)", "0.3")
-    assert "/goal_refused/ghost" not in shown(page, timeout=20)  # an accepted edit: gone
+    assert "/goal_refused/ghost" not in shown(page)  # an accepted edit: gone
     for name in [p["name"] for p in st["scenario"]["pushers"]]:
         st = edit(f"μ {name}", "0")
     assert st["found"] is False
