@@ -68,16 +68,14 @@ OPTIONS = {
 }
 DENSE_PAD_SPHERES = 48  # per finger: their mean radius is 2R/3 to 1e-4
 DENSE_PAD_GROUPS = 16
-# The dense pad's solver. The noslip pass costs ~(friction rows x constraint rows) per
-# sweep on a fully coupled contact set, ~6x the scenario pads' at 48 spheres a finger, and
-# 100 sweeps would make it ~50 s per simulated second here. A stiffer soft friction does
-# most of noslip's work instead: a sticking contact creeps at v = R f / b with R the
-# friction regulariser, which impratio divides (a grasp near its hold limit, 1 s, no
-# noslip: 0.24 mm of creep at impratio 10, 0.033 mm at 100, 0.006 mm at 300); ten noslip
-# sweeps then stop the pushers' creep (they carry ~30x a pad sphere's friction: 0.76 mm of
-# slip over a side push without noslip). The same pivot slips alike with 100 sweeps at
-# impratio 10 (0.32 mm / 0.98 deg) and with this setting (0.32 mm / 1.06 deg).
-DENSE_PAD_OPTIONS = {"noslip_iterations": "10", "impratio": "300"}
+# The dense pad's solver. A sticking contact creeps at v = R f / b with R the friction
+# regulariser, which impratio divides (a grasp near its hold limit, 1 s, no noslip:
+# 0.24 mm of creep at impratio 10, 0.033 mm at 100, 0.006 mm at 300). The pushers carry
+# ~30x a pad sphere's friction and need the noslip pass on top: with 10 sweeps the left
+# pusher of a rectangular-prism-large plan (seed 1) slipped 0.122 mm on a step the model
+# keeps with 15% to spare (0.173 mm at impratio 1000), with 100 sweeps it sticks (28 s
+# against 15 s for that replay). Fewer sweeps measure the solver, not the plan.
+DENSE_PAD_OPTIONS = {"noslip_iterations": "100", "impratio": "300"}
 FINGER_SPHERE_RADIUS = 5e-4
 FINGER_MASS = 0.05  # kg
 FINGER_DAMPING = 20.0  # N s/m along Y
@@ -125,9 +123,8 @@ def pad_layout(fingers, pads: str, independent: bool = True) -> tuple[Array, lis
       part of the scenario, like a pusher's points: how much grip the centre point
       carries decides whether a pivot can stick. For a continuous patch it is a
       19-point (rings 2) stand-in with 1/19 of the grip at the centre; the dense pad is
-      the physical one, but it is not the default yet: it costs ~2x per simulated
-      second, and its 10 noslip sweeps let a 0.2-friction pusher creep more (0.070 mm
-      against 0.021 mm on the same low-friction plan).
+      the physical one, but it is not the default yet: it costs ~4x per simulated
+      second (48 spheres a finger, 100 noslip sweeps).
     - ``"dense"``: the physical pad, whatever the scenario's discretisation:
       ``DENSE_PAD_SPHERES`` spheres on a uniform-area spiral without a centre point, on
       ``DENSE_PAD_GROUPS`` joints (and ``DENSE_PAD_OPTIONS`` for the solver); sphere k
