@@ -217,13 +217,20 @@ def main() -> int:
     ap.add_argument(
         "--busy", action="store_true", help="also re-plan while a long task keeps the worker busy"
     )
+    ap.add_argument(
+        "--only",
+        action="append",
+        choices=("jobs", "cancel", "scene"),
+        help="run only these parts (repeat); e.g. jobs and cancel on an older commit",
+    )
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
+    only = set(args.only or ("jobs", "cancel", "scene"))
     out = {
         "load": os.getloadavg(),
-        "jobs": asyncio.run(job_overhead(args.jobs)),
-        "cancel": asyncio.run(cancel_latency(args.cancels)),
-        "scene": scene_replan(args.replans),
+        "jobs": asyncio.run(job_overhead(args.jobs)) if "jobs" in only else {},
+        "cancel": asyncio.run(cancel_latency(args.cancels)) if "cancel" in only else {},
+        "scene": scene_replan(args.replans) if "scene" in only else {},
         "scene_busy": scene_replan(args.replans, busy=True) if args.busy else {},
     }
     print(f"load average {out['load'][0]:.2f}")
@@ -243,6 +250,8 @@ def main() -> int:
                 parts.append((what, part, ("replan", "planning", "overhead")))
     for what, part, names in parts:
         for name in names:
+            if name not in part:
+                continue
             st = part[name]
             print(f"{what} {name}: median {st['median_ms']:.1f} ms, p90 {st['p90_ms']:.1f} ms")
     if args.json:

@@ -43,19 +43,24 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def progress_line(fraction: float, text: str, *, last: bool, width: int = 30) -> None:
+    """One line of progress on stderr, redrawn in place: a bar ``fraction`` full, then
+    ``text``; ``last`` ends the line."""
+    n = int(width * min(max(fraction, 0.0), 1.0))
+    end = "\n" if last else ""
+    sys.stderr.write(f"\r[{'#' * n}{'-' * (width - n)}] {text}   {end}")
+    sys.stderr.flush()
+
+
 def _progress_bar(time_limit: float):
-    """A one-line progress bar on stderr driven by planner progress reports."""
-    width = 30
+    """A progress line driven by planner progress reports."""
 
     def show(p) -> None:
         if not sys.stderr.isatty() and not p.done:
             return
-        frac = 1.0 if p.done else min(p.elapsed / time_limit, 1.0)
-        bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
+        frac = 1.0 if p.done else p.elapsed / time_limit
         best = "-" if p.best_switch_overs is None else f"{p.best_switch_overs} switch-overs"
-        end = "\n" if p.done else "\r"
-        sys.stderr.write(f"\r[{bar}] {p.elapsed:6.2f}s  {p.nodes:6d} nodes  best: {best}   {end}")
-        sys.stderr.flush()
+        progress_line(frac, f"{p.elapsed:6.2f}s  {p.nodes:6d} nodes  best: {best}", last=p.done)
 
     return show
 

@@ -371,7 +371,10 @@ class Engine:
         if scene:
             if not address:
                 engine.start_scene_worker()
-            engine.scene_actor = engine.new_scene_actor()
+            try:
+                engine.scene_actor = engine.new_scene_actor(timeout=SCENE_PLACE_S)
+            except Exception as exc:  # a busy cluster: the scene places it when it plans
+                log.warning("the scene's planner is not placed yet: %s", exc)
         return engine
 
     def start_scene_worker(self) -> None:
@@ -396,9 +399,9 @@ class Engine:
         self._plan_resources = {PLAN_RESOURCE: 1}
         self.refresh()
 
-    def new_scene_actor(self) -> tuple[Any, Any]:
-        """A :class:`SceneActor` on some worker: (its future, the actor). Blocking; waits
-        for a free worker thread."""
+    def new_scene_actor(self, timeout: float | None = None) -> tuple[Any, Any]:
+        """A :class:`SceneActor` on some worker: (its future, the actor). Blocking: an
+        actor is made by a task, which waits for a free worker thread (``timeout`` s)."""
         future = self.client.submit(
             SceneActor,
             actor=True,
@@ -406,7 +409,14 @@ class Engine:
             priority=100,
             resources=self._scene_resources,
         )
-        return future, future.result()
+        try:
+            return future, future.result(timeout=timeout)
+        except TimeoutError:
+            future.release()
+            raise TimeoutError(f"no worker thread was free within {timeout:g} s") from None
+        except BaseException:
+            future.release()
+            raise
 
     # ------------------------------------------------------------------ state
 
@@ -545,6 +555,8 @@ class Engine:
                 self.cluster.close(timeout=10)
 
 
+SCENE_PLACE_S = 60.0
+"""Seconds the scene's actor may wait for a free worker thread to be made on."""
 SCENE_FLUSH_S = 1.0
 """Seconds a scene result waits for its last progress events (they travel through the
 scheduler, the result straight from the worker)."""
@@ -579,9 +591,10 @@ class ScenePlanner:
         self._finished = 0
         """The newest job whose result was handed on (later events of it are dropped)."""
         self.closed = False
-        actor = self.engine.scene_actor or self.engine.new_scene_actor()
+        self._future, self._actor = self.engine.scene_actor or (None, None)
         self.engine.scene_actor = None
-        self._future, self._actor = actor
+        self._placing = None
+        """An asyncio.Lock (made on the client's loop): one actor placed at a time."""
         self._client.subscribe_topic(self._topic, self._on_topic)
 
     # ------------------------------------------------------------------ scene's thread
@@ -602,43 +615,59 @@ class ScenePlanner:
         if self.closed:
             return
         self.closed = True
-        with contextlib.suppress(Exception):
-            self._actor.stop(self._job).result(timeout=5)
+        if self._actor is not None:
+            with contextlib.suppress(Exception):
+                self._actor.stop(self._job).result(timeout=5)
         with contextlib.suppress(Exception):
             self._client.unsubscribe_topic(self._topic)
-        with contextlib.suppress(Exception):
-            self._future.release()
+        if self._future is not None:
+            with contextlib.suppress(Exception):
+                self._future.release()
         if self._owns_engine:
             self.engine.close()
 
     # ------------------------------------------------------------------ client's thread
 
     async def _stop(self, job: int) -> None:
-        with contextlib.suppress(Exception):
-            await self._actor.stop(job)
+        if self._actor is not None:
+            with contextlib.suppress(Exception):
+                await self._actor.stop(job)
 
-    async def _run(self, job: int, scenario_json: str, options: dict) -> None:
+    async def _placed(self):
+        """The actor, placed first if there is none (after a start on a busy cluster, or
+        when its worker was lost)."""
         import asyncio
 
+        if self._placing is None:
+            self._placing = asyncio.Lock()
+        async with self._placing:
+            if self._actor is None:
+                self._future, self._actor = await asyncio.to_thread(
+                    self.engine.new_scene_actor, SCENE_PLACE_S
+                )
+            return self._actor
+
+    def _lost(self, actor) -> None:
+        if actor is not None and actor is self._actor:
+            with contextlib.suppress(Exception):
+                self._future.release()
+            self._future, self._actor = None, None
+
+    async def _run(self, job: int, scenario_json: str, options: dict) -> None:
         options = {"progress_interval": 0.0, **options}
         for attempt in (1, 2):
-            actor = self._actor
+            actor = None
             try:
+                actor = await self._placed()
                 out = await actor.plan(job, self._topic, scenario_json, options)
                 break
-            except Exception as exc:  # the actor's worker is gone (or cannot be reached)
-                if self.closed or job != self._job or attempt == 2:
-                    self._hand_on(job, 0, ("error", job, f"the scene's planner was lost: {exc}"))
+            except Exception as exc:  # no free worker, or the actor's worker is gone
+                if self.closed or job != self._job or attempt == 2 or actor is None:
+                    what = "was lost" if actor is not None else "could not be placed"
+                    self._hand_on(job, 0, ("error", job, f"the scene's planner {what}: {exc}"))
                     return
-                log.warning("scene planner lost (%s): a new one", exc)
-                if actor is self._actor:
-                    try:
-                        self._future, self._actor = await asyncio.to_thread(
-                            self.engine.new_scene_actor
-                        )
-                    except Exception as err:
-                        self._hand_on(job, 0, ("error", job, f"no scene planner: {err}"))
-                        return
+                log.warning("the scene's planner was lost (%s): placing a new one", exc)
+                self._lost(actor)
         if out["status"] == "done":
             stopped_by = "user" if out["stopped"] else "first plan" if out["first_plan"] else None
             msg = ("done", job, {"plan": out["plan"], "stopped_by": stopped_by})

@@ -630,13 +630,12 @@ def _read_goals(path: Path) -> list[list[float]]:
 
 
 class _Bar:
-    """A one-line progress bar on stderr: plans finished, found, plans per second."""
+    """A progress line on stderr: plans finished, found, plans per second."""
 
-    def __init__(self, quiet: bool = False, width: int = 30):
+    def __init__(self, quiet: bool = False):
         import time
 
         self.quiet = quiet
-        self.width = width
         self.t0 = time.monotonic()
         self.found = 0
         self.base = None
@@ -644,6 +643,8 @@ class _Bar:
     def show(self, row, finished: int, total: int) -> None:
         import sys
         import time
+
+        from planner.cli import progress_line
 
         if self.base is None:
             self.base = finished
@@ -654,11 +655,6 @@ class _Bar:
         last = finished == total
         if not sys.stderr.isatty() and not last and finished % max(1, total // 20):
             return
-        frac = finished / total if total else 1.0
-        n = int(self.width * frac)
         rate = (finished - self.base) / max(time.monotonic() - self.t0, 1e-9)
-        sys.stderr.write(
-            f"\r[{'#' * n}{'-' * (self.width - n)}] {finished}/{total} plans  "
-            f"{self.found} found  {rate:.1f} plans/s   " + ("\n" if last else "")
-        )
-        sys.stderr.flush()
+        text = f"{finished}/{total} plans  {self.found} found  {rate:.1f} plans/s"
+        progress_line(finished / total if total else 1.0, text, last=last)

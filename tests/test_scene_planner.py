@@ -152,3 +152,39 @@ def test_a_killed_scene_worker_is_replaced(engine, scene):
 
 def _alive(engine: Engine, address: str) -> bool:
     return address in engine.client.nthreads()
+
+
+def test_on_a_busy_cluster_the_scene_says_it_waits_for_a_worker(monkeypatch):
+    """No worker of the scene's own (as on an external cluster) and the only worker busy
+    with a long plan: the re-plan is refused with the reason, and once the worker is free
+    the next one places the actor and plans."""
+    import server.engine as engine_mod
+
+    monkeypatch.setattr(engine_mod, "SCENE_PLACE_S", 2.0)
+    engine = Engine.start(workers=1)
+    events: queue.Queue = queue.Queue()
+    planner = ScenePlanner(engine, events.put)
+    try:
+        started, done = [], queue.Queue()
+        engine.submit(
+            "long",
+            _unreachable(),
+            {},
+            on_event=lambda m: started.append(m) if m["kind"] == "start" else None,
+            on_done=done.put,
+        )
+        deadline = time.monotonic() + 60
+        while not started:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        job = planner.submit(_quick(), {"first_plan": True})
+        msg = _until_end(events, job)[-1]
+        assert msg[0] == "error" and "could not be placed" in msg[2], msg
+        assert "no worker thread was free within 2 s" in msg[2], msg
+        engine.cancel("long")
+        assert done.get(timeout=30).status == "done"
+        job = planner.submit(_quick(), {"first_plan": True})
+        assert _until_end(events, job)[-1][0] == "done"
+    finally:
+        planner.close()
+        engine.close()

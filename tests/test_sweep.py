@@ -87,8 +87,9 @@ def test_maps_count_each_cell():
         maps(rows, x="mass")
 
 
-def _sweep(*args: str) -> subprocess.CompletedProcess:
-    cmd = [str(BIN / "prepush"), "sweep", QUICK, "--workers", "1", "--quiet", *args]
+def _sweep(*args: str, quiet: bool = True) -> subprocess.CompletedProcess:
+    cmd = [str(BIN / "prepush"), "sweep", QUICK, "--workers", "1", *args]
+    cmd += ["--quiet"] if quiet else []
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
 
 
@@ -123,8 +124,10 @@ def test_sweep_cli_table_plot_json_and_resume(tmp_path):
     # finished row as it was (its timing too: not planned again) and plans the rest.
     header, first, second = out.read_text().splitlines()[:3]
     out.write_text("\n".join([header, first, second.replace(",done,", ",cancelled,")]) + "\n")
-    again = _sweep(*SMALL, "--out", str(out))
+    again = _sweep(*SMALL, "--out", str(out), quiet=False)
     assert again.returncode == 0, again.stderr[-2000:]
+    # Its progress line ends full, counting the row it kept.
+    assert f"[{'#' * 30}] 4/4 plans  " in again.stderr.splitlines()[-1], again.stderr[-500:]
     resumed = _read(out)
     assert len(resumed) == 4
     assert resumed[0] == rows[0]
