@@ -1,11 +1,14 @@
 """Per-job overhead of the job manager, and the live scene's re-plan latency.
 
-    .venv/bin/python benchmarks/bench_engine.py [--jobs 40] [--cancels 10] [--replans 20]
+    .venv/bin/python benchmarks/bench_engine.py [--jobs 40] [--cancels 10] [--replans 20] [--busy]
+        [--only jobs|cancel|scene ...] [--json FILE]
 
 - **Per-job overhead**: one :class:`server.workers.JobManager` with one worker runs
   ``--jobs`` trivial plans (a 1 mm slide of the quick built-in, a few ms of planning) one
   after the other; for each it times submit -> running event -> done event and subtracts
-  the plan's own ``planning_time_s``. The remainder is what the engine costs per job.
+  the plan's own ``planning_time_s``. The remainder is what the engine costs per job;
+  ``submit_call`` is the part spent in ``submit`` itself (validating the overrides and
+  storing the job, before the engine sees it).
 - **Cancel**: ``--cancels`` times, a running plan is cancelled; the time from ``cancel``
   until its job has finished as cancelled (the task stopped and its partial plan came back).
 - **Scene re-plan**: the scene's default scenario re-planned ``--replans`` times, stopping
@@ -62,10 +65,11 @@ async def job_overhead(jobs: int) -> dict[str, dict[str, float]]:
             scenario = load_scenario(QUICK)
             # Warm the worker (imports, first model build).
             await manager.wait(manager.submit(scenario, TRIVIAL), timeout=60)
-            to_start, to_done, overhead = [], [], []
+            to_start, to_done, overhead, submit = [], [], [], []
             for _ in range(jobs):
                 t0 = time.perf_counter()
                 job_id = manager.submit(scenario, TRIVIAL)
+                submit.append(time.perf_counter() - t0)
                 sub = manager.subscribe(job_id)
                 started = None
                 async for ev in sub:
@@ -84,6 +88,7 @@ async def job_overhead(jobs: int) -> dict[str, dict[str, float]]:
             await manager.stop()
             store.close()
     return {
+        "submit_call": _stats(submit),
         "submit_to_running": _stats(to_start),
         "submit_to_done": _stats(to_done),
         "overhead": _stats(overhead),
@@ -240,7 +245,7 @@ def main() -> int:
                 f"{scene}: actor - process, median: {out[scene]['actor_minus_process_ms']:.1f} ms"
             )
     parts = [
-        ("job", out["jobs"], ("submit_to_running", "submit_to_done", "overhead")),
+        ("job", out["jobs"], ("submit_call", "submit_to_running", "submit_to_done", "overhead")),
         ("job", out["cancel"], ("cancel_to_stopped",)),
     ]
     for scene in ("scene", "scene_busy"):
