@@ -392,9 +392,14 @@ class Engine:
                 resources={SCENE_RESOURCE: 1},
                 dashboard=False,
                 silence_logs=logging.ERROR,
+                # The scene plans at the server's priority, as its own process did.
+                env={"PREPUSH_WORKER_NICE": "0"},
             )
 
         self._scene_nanny = self.client.sync(start)
+        # The planner imported before the first re-plan, not during it.
+        with contextlib.suppress(Exception):
+            self.client.run(warm, workers=[self._scene_nanny.worker_address])
         self._scene_resources = {SCENE_RESOURCE: 1}
         self._plan_resources = {PLAN_RESOURCE: 1}
         self.refresh()
