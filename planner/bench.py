@@ -127,12 +127,9 @@ def run_trial(
 def show_progress(done: int, total: int, label: str) -> None:
     if not sys.stderr.isatty():
         return
-    width = 30
-    filled = int(width * done / total)
-    sys.stderr.write(f"\r[{'#' * filled}{'-' * (width - filled)}] {done}/{total} {label:40s}")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
+    from planner.cli import progress_line
+
+    progress_line(done / total, f"{done}/{total} {label:40s}", last=done == total)
 
 
 def load_models(names: list[str]) -> list[tuple[Scenario, StablePushModel]] | None:
