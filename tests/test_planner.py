@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import run_prepush
+from conftest import run_prepush, wait_for_job
 
 from planner.bench import TABLE_II
 from planner.mechanics.stable_push import StablePushModel
@@ -284,6 +284,45 @@ def test_no_stable_push_from_the_start_is_named(tmp_path):
     assert run.returncode == 1 and "no stable push from the start" in run.stdout
 
 
+def patch_filling_the_height():
+    """The low-friction prism with its side pushers only and an 11.5 mm patch: with the
+    1 mm clearance it spans the 25 mm height exactly, so any motion that moves the finger
+    centre up or down on the object loses the grasp. The motions that keep it move the
+    centre along the object's x axis (and turn about it), where the sliding patch's force
+    is horizontal and at most mu_f N = 0.5 x 19.2 = 9.6 N: a side pusher would have to carry
+    the 1.98 N weight with |f_z| / f_x >= 1.98 / 9.6 = 0.206 > 0.85 x 0.2, so none of those
+    is a stable push; and the stable ones (the side push sinking, slope >= 0.036) all
+    move the centre down."""
+    s = load_scenario("square-prism-offset-low-friction")
+    spec = s.spec.model_dump(mode="json")
+    return s.with_changes(
+        fingers=dict(spec["fingers"], radius=0.0115),
+        pushers=[p for p in spec["pushers"] if p["name"] != "bottom"],
+        planner={"max_iterations": 50},
+    )
+
+
+def test_grasp_lost_in_every_direction_is_named(tmp_path, api):
+    s = patch_filling_the_height()
+    plan = plan_regrasp(s)
+    assert not plan.found and plan.tree_size == 1
+    assert plan.blocked.kind == "grasp lost" and plan.blocked.pushers_moving == []
+    said = "every stable push from the start loses the grasp"
+    assert said in plan.summary()
+    path = tmp_path / "patch-filling-the-height.json"
+    path.write_text(s.to_json())
+    run = run_prepush("plan", str(path), "--quiet")
+    assert run.returncode == 1 and said in run.stdout
+    # The API's plan summary says the same.
+    r = api.post("/api/plans", json={"scenario": json.loads(s.to_json())})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(api, r.json()["id"])
+    assert job["status"] == "done", job
+    summary = job["summary"]
+    assert summary["found"] is False and summary["blocked"]["kind"] == "grasp lost"
+    assert summary["blocked"]["message"] == said and said in summary["reason"]
+
+
 def test_plan_file_round_trip_and_recheck(tmp_path, first_plans):
     plan = first_plans["rectangular-prism-large", 1]
     path = tmp_path / "plan.json"
@@ -482,6 +521,37 @@ def test_a_steered_extension_stops_when_the_time_budget_ends():
     result = core.plan(np.zeros(3), np.array([0.01, 0.01, 0.0]))
     assert result.reason == "time limit" and result.stats["steered"] > 0
     assert len(late) <= 3 and result.elapsed <= 0.1 + 0.03 + 1e-9
+
+
+def switch_overs(labels: list[int]) -> int:
+    return sum(a != b for a, b in itertools.pairwise(labels[1:]))
+
+
+@pytest.mark.parametrize("limit", [0, 1])
+def test_a_steered_branch_never_switches_past_max_switch_overs(limit):
+    """Steered extensions only, towards a goal at 35 degrees: from the start label 0
+    steers along the edge of its wedge, 15 degrees, until the step to the goal turns
+    steep enough for label 1 (straight once it is 75 degrees or more). Taking it is a
+    switch-over: with max_switch_overs 1 the branch takes it and reaches the goal; with 0
+    it may not, by a straight step no more than by a steered one, and as each label alone
+    stays within its own wedge no plan is found."""
+    settings = dataclasses.replace(
+        WEDGE_SETTINGS, max_switch_overs=limit, shortcut_rate=0.0, steer_improve_rate=1.0
+    )
+    for seed in range(3):
+        core = TRRTStar(
+            wedge_motion_valid,
+            wedge_valid,
+            2,
+            dataclasses.replace(settings, seed=seed),
+            steer=wedge_steer,
+        )
+        result = core.plan(np.zeros(3), np.array([0.01, 0.007, 0.0]))
+        assert result.stats["steered"] > 0
+        if limit == 0:
+            assert not result.found and result.blocked.kind == "stalled"
+        else:
+            assert result.found and switch_overs(result.labels) == 1
 
 
 def test_cli_plan_writes_a_plan_and_reports(tmp_path):

@@ -619,6 +619,16 @@ class TRRTStar:
             return None
         return labels
 
+    def _within_switch_limit(self, tree: Tree, parent: int, current: int) -> Array:
+        """(P,) labels ``parent`` can be left with without the branch (pushing with
+        ``current``, -1 for none yet) switching past ``max_switch_overs``, or switching
+        again if it already is past it."""
+        sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[2]
+        limit = self.s.max_switch_overs
+        if current >= 0:
+            limit = max(limit, int(tree.switches[parent, current]))
+        return sw <= limit
+
     def _extend_steered(
         self, run: _Search, parent: int, target: Array, only: int | None = None
     ) -> list[int]:
@@ -651,14 +661,14 @@ class TRRTStar:
                 break
             length = min(s.step, dist)
             dq = gap * (length / dist)
-            labels = self.motion_valid(q, dq)[0] & allowed
+            # Straight and steered steps alike: another switch-over past the limit would
+            # make no plan the search may stop at.
+            ok = allowed & self._within_switch_limit(tree, parent, current)
+            labels = self.motion_valid(q, dq)[0] & ok
             if not labels.any():
-                preference = np.where(allowed, 0.0, -np.inf)
+                preference = np.where(ok, 0.0, -np.inf)
                 if current >= 0:
                     preference[current] += _KEEP_LABEL_BONUS
-                    if tree.switches[parent, current] >= s.max_switch_overs:
-                        # Another switch-over would make no plan the search may stop at.
-                        preference[np.arange(self.labels) != current] = -np.inf
                 got = self.steer(q, gap, preference)  # type: ignore[misc]
                 if got is None:
                     self.stats["not_stable"] += 1
@@ -670,7 +680,7 @@ class TRRTStar:
                     break
                 dq = step * (length / s.step)
                 # Every label that can make the step (and the shortened last one).
-                labels = self.motion_valid(q, dq)[0] & allowed
+                labels = self.motion_valid(q, dq)[0] & ok
                 if not labels.any():
                     self.stats["not_stable"] += 1
                     break
