@@ -43,6 +43,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def given_options(args: argparse.Namespace, *names: str) -> dict:
+    """The options among ``names`` that were given on the command line (not None)."""
+    return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+
+
 def progress_line(fraction: float, text: str, *, last: bool, width: int = 30) -> None:
     """One line of progress on stderr, redrawn in place: a bar ``fraction`` full, then
     ``text``; ``last`` ends the line."""
@@ -72,15 +77,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     changes: dict = {}
     if args.goal is not None:
         changes["goal"] = list(_finite_triple(args.goal, "--goal"))
-    planner_changes = {}
-    if args.seed is not None:
-        planner_changes["seed"] = args.seed
-    if args.time_limit is not None:
-        planner_changes["time_limit"] = args.time_limit
-    if args.margin is not None:
-        planner_changes["margin"] = args.margin
-    if args.max_switch_overs is not None:
-        planner_changes["max_switch_overs"] = args.max_switch_overs
+    planner_changes = given_options(args, "seed", "time_limit", "margin", "max_switch_overs")
     if planner_changes:
         changes["planner"] = planner_changes
     if changes:

@@ -530,6 +530,7 @@ def sweep_main(args) -> int:
     import sys
     import time
 
+    from planner.cli import given_options
     from planner.scenario import ScenarioError, load_scenario
     from server.engine import Engine
     from server.models import InputError
@@ -549,13 +550,7 @@ def sweep_main(args) -> int:
         return fail(str(exc))
     if args.trials < 1:
         return fail("--trials must be at least 1")
-    common: dict[str, Any] = {}
-    if args.time_limit is not None:
-        common["time_limit"] = args.time_limit
-    if args.max_switch_overs is not None:
-        common["max_switch_overs"] = args.max_switch_overs
-    if args.max_iterations is not None:
-        common["max_iterations"] = args.max_iterations
+    common = given_options(args, "time_limit", "max_switch_overs", "max_iterations")
     sweep = Sweep(grid=grid, goals=goals, trials=args.trials, seed=args.seed, common=common)
     out = Path(args.out) if args.out else None
     if out is not None and out.suffix not in (".csv", ".parquet"):
