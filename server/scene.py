@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import io
 import math
 import os
@@ -42,6 +43,7 @@ from planner.scenario import (
 )
 from server.engine import Engine, ScenePlanner
 from server.replay_html import replay_html
+from server.scene_fields import FieldError
 from server.scene_gui import SceneGui
 from server.scene_nodes import world_poses
 from server.scene_objects import (
@@ -68,6 +70,18 @@ FRAME_S = 1 / 30
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+
+@functools.cache
+def scene_index() -> bytes:
+    """Viser's prebuilt client page with ``web/scene_inputs.js`` inlined: the numeric
+    fields commit on Enter and when a box loses focus (see server/scene_fields.py)."""
+    page = VISER_INDEX.read_text(encoding="utf-8")
+    script = (WEB_DIR / "scene_inputs.js").read_text(encoding="utf-8")
+    head = page.find("</head>")
+    if head < 0:
+        raise RuntimeError(f"{VISER_INDEX}: no </head> to put the scene's script before")
+    return (page[:head] + f"<script>\n{script}</script>\n" + page[head:]).encode("utf-8")
 
 
 def envmap_enabled() -> bool:
@@ -433,12 +447,16 @@ class LiveScene:
 
     # -- editing the scenario
 
-    def _apply(self, changes: dict, *, rebuild: bool = True, goal_from_gizmo=False) -> bool:
+    def _apply(
+        self, changes: dict, *, rebuild: bool = True, goal_from_gizmo=False, asked: str = ""
+    ) -> bool:
+        """Validate and use ``changes``; a refusal reverts every field to the value in use
+        and says why (``asked``: what was typed, named by its field, leads the message)."""
         try:
             scenario = self.scenario.with_changes(**changes)
         except ScenarioError as exc:
             text = "; ".join(f"`{field}`: {reason}" for field, reason in exc.errors)
-            self._error(f"change refused, the fields show what is used — {text}")
+            self._error(f"change refused, the fields show what is used — {asked}{text}")
             self._revert()
             goal_why = [r for f, r in exc.errors if f == "goal"]
             if "goal" in changes and goal_why:
@@ -474,9 +492,68 @@ class LiveScene:
     def _on_select(self, _name) -> None:
         self.gui.show_selected(self.scenario, self.gui.selected_index(self.scenario))
 
+    def _on_commit(self, group: str) -> None:
+        """A form's numeric fields committed (Enter, or leaving a box): parse the drafts, let
+        the scenario's validation judge them, and show the values in use on every page."""
+        fields = self.gui.groups[group]
+        if not any(f.edited for f in fields):
+            return
+        try:
+            typed = [f.typed() for f in fields]
+        except FieldError as exc:
+            self._error(
+                f"change refused, the fields show what is used — **{exc.label}**: {exc.reason}"
+            )
+            self._revert()
+            return
+        if all(t == f.typed_used() for t, f in zip(typed, fields, strict=True)):
+            for f in fields:  # '202.0' for 202: nothing changes, the box shows it as used
+                f.handle.value = f.shown
+            return
+        values = [f.si() for f in fields]
+        typed = ", ".join(f"**{f.label}** {f.draft.strip()!r}" for f in fields if f.edited)
+        asked = f"{typed} → "
+        if group == "mass":
+            if self._apply({"object": {"mass": values[0]}}, asked=asked):
+                self.gui.mass.show(self.scenario.spec.object.mass)
+        elif group == "start":
+            if self._apply({"start": values}, asked=asked):
+                self.gui.set_start(self.scenario.start)
+        elif group == "goal":
+            self._set_goal_from_fields(values, asked)
+        elif group == "length":
+            self._move_pusher(float(self.gui.position.value), values[0] * 1e3, asked)
+        elif group in ("seed", "switch_overs"):
+            key = "seed" if group == "seed" else "max_switch_overs"
+            if self._apply({"planner": {key: values[0]}}, asked=asked):
+                self.gui.show_fields(self.scenario)
+        elif group == "density":
+            self._set_density(values[0], asked)
+
+    def _set_density(self, density: float, asked: str) -> None:
+        """The mesh density for the next mesh upload, checked as the upload will be."""
+        from planner.mesh import mesh_options
+
+        try:
+            mesh_options({"units": self.gui.mesh_units.value, "density": density})
+        except ScenarioError as exc:
+            text = "; ".join(f"`{field}`: {reason}" for field, reason in exc.errors)
+            self._error(f"change refused, the fields show what is used — {asked}{text}")
+            self.gui.mesh_density.show(self.gui.mesh_density.used())
+            return
+        self.gui.errors.content = ""
+        self.gui.mesh_density.show(density)
+
     def _on_pusher_move(self, _payload) -> None:
+        """The position slider moved: the selected pusher goes there, its length kept."""
         i = self.gui.selected_index(self.scenario)
-        asked_s, asked_len = self.gui.position.value, self.gui.length.value
+        length_mm = pusher_shapes(self.scenario)[i].length * 1e3
+        self._move_pusher(float(self.gui.position.value), length_mm)
+
+    def _move_pusher(self, asked_s: float, asked_len: float, asked: str = "") -> None:
+        """Put the selected pusher ``asked_s`` mm along the boundary, ``asked_len`` mm long,
+        clamped onto one edge; the fields show the place and length used, and say so."""
+        i = self.gui.selected_index(self.scenario)
         total = perimeter(self.scenario.profile) * 1e3
         s_mm = min(max(asked_s, 0.0), total)
         len_mm = max(asked_len, 0.0)
@@ -485,10 +562,10 @@ class LiveScene:
         pushers[i].pop("segment", None)
         pushers[i].pop("point", None)
         pushers[i].update(geom)
-        if self._apply({"pushers": pushers}):
+        if self._apply({"pushers": pushers}, asked=asked):
             self.gui.show_selected(self.scenario, i)  # what is used, clamped
             notes = []
-            used_s, used_len = self.gui.position.value, self.gui.length.value
+            used_s, used_len = self.gui.position.value, self.gui.length.used() * 1e3
             if abs(used_s - asked_s) > 0.05:
                 notes.append(
                     f"along boundary {asked_s:g} mm → {used_s:g} mm "
@@ -506,7 +583,10 @@ class LiveScene:
             k = len(pushers) + 1
             while f"pusher{k}" in names:
                 k += 1
-            length = max(self.gui.length.value, 0.0) / 1e3
+            try:  # the length box's number, typed or in use
+                length = max(self.gui.length.si(), 0.0)
+            except FieldError:
+                length = self.gui.length.used()
             geom = place_on_boundary(self.scenario.profile, self.gui.position.value / 1e3, length)
             if any(_same_geometry(geom, p) for p in pushers):
                 # the fields show the selected pusher: not on top of it, on a free edge
@@ -522,10 +602,6 @@ class LiveScene:
             pushers.pop(self.gui.selected_index(self.scenario))
             if self._apply({"pushers": pushers}, rebuild=False):
                 self._show_scenario(self.scenario)
-
-    def _on_start_fields(self, _payload) -> None:
-        if self._apply({"start": self.gui.start_from_fields()}):
-            self.gui.set_start(self.scenario.start)
 
     def _show_hold(self) -> None:
         """The grasp-alone verdict at the start and the goal, live with every edit: the
@@ -560,8 +636,9 @@ class LiveScene:
         self.gui.hold.content = "\n".join(lines)
         self._set_status(hold=margins)
 
-    def _on_goal_fields(self, _payload) -> None:
-        self._apply({"goal": self.gui.goal_from_fields()}, rebuild=False)
+    def _set_goal_from_fields(self, goal: list[float], asked: str) -> None:
+        if self._apply({"goal": goal}, rebuild=False, asked=asked):
+            self.gui.set_goal(self.scenario.goal)
         self.objects.set_goal(self.scenario.goal)
         self._setup_tree(self.scenario)
 
@@ -630,7 +707,7 @@ class LiveScene:
 
         values = {
             "units": self.gui.mesh_units.value,
-            "density": self.gui.mesh_density.value,
+            "density": self.gui.mesh_density.used(),  # the density in use, not a draft
         }
         try:
             made = scenario_from_mesh(uploaded.content, uploaded.name, mesh_options(values))
@@ -954,7 +1031,7 @@ def scene_redirect() -> RedirectResponse:
 def scene_page(request: Request):
     if _scene(request) is None:
         return HTMLResponse("<p>The scene is not running (started with --no-scene).</p>", 503)
-    return FileResponse(VISER_INDEX, media_type="text/html")
+    return HTMLResponse(scene_index())
 
 
 @router.get("/scene/state", tags=["scene"], summary="State of the live scene")

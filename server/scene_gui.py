@@ -1,6 +1,10 @@
 """The scene's GUI panel: inputs post events to the scene's writer thread, which owns every
 handle. Values set by the server (loading a scenario) fire callbacks with ``client=None``;
-those are ignored, so only a person's changes re-plan."""
+those are ignored, so only a person's changes re-plan.
+
+Numeric fields are text boxes in label-less forms (:mod:`server.scene_fields`): a form's
+submit (Enter, or leaving the box) posts ``("commit", group)``, and the writer parses and
+validates the group's drafts and writes back the values in use. Sliders post each change."""
 
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ import numpy as np
 import viser
 
 from planner.scenario import Scenario
+from server.scene_fields import NumberField, add_number_field
 from server.scene_objects import arc_position, perimeter, pusher_shapes
 
 Post = Callable[[str, object], None]
@@ -26,6 +31,22 @@ def _user(post: Post, kind: str, make=lambda e: e.target.value):
     return cb
 
 
+def _mm(v: float) -> float:
+    return v * 1e3
+
+
+def _m(v: float) -> float:
+    return v / 1e3
+
+
+def show_on_slider(handle, value: float, lo: float, hi: float) -> None:
+    """Put a value in use on a slider, widening its range [lo, hi] to hold it: a slider
+    never shows a clamped value while another is used."""
+    handle.min = min(lo, value)
+    handle.max = max(hi, value)
+    handle.value = value
+
+
 def _edits(handle, post: Post, section: str, field: str, convert=float) -> None:
     """Wire a GUI control to a scenario edit ``{section: {field: convert(value)}}``."""
     handle.on_update(_user(post, "edit", lambda e: {section: {field: convert(e.target.value)}}))
@@ -38,6 +59,8 @@ class SceneGui:
         gui = server.gui
         self.pusher_sliders: list = []
         self._pusher_handles: list = []
+        self.groups: dict[str, list[NumberField]] = {}
+        """The numeric fields of each form, committed together (Enter or leaving a box)."""
 
         # The outcome first, where the eye lands: the same status line sits over the scene.
         self.status = gui.add_markdown("**starting…**")
@@ -62,13 +85,10 @@ class SceneGui:
             )
             self.mesh_upload.on_upload(_user(post, "mesh_upload"))
             self.mesh_units = gui.add_dropdown("Mesh units", ("mm", "m"), initial_value="mm")
-            self.mesh_density = gui.add_number(
-                "Mesh density (kg/m³)",
-                initial_value=1000.0,
-                min=1.0,
-                max=25_000.0,
-                step=10.0,
-            )
+            with self._form("density"):
+                self.mesh_density = self._field(
+                    "density", "Mesh density (kg/m³)", 1000.0, decimals=1
+                )
             self.download = gui.add_button("Download edited JSON", icon=viser.Icon.DOWNLOAD)
             self.download.on_click(lambda e: post("download", e.client))
 
@@ -81,18 +101,15 @@ class SceneGui:
                 "Grip force (N)", min=0.5, max=40.0, step=0.1, initial_value=9.0
             )
             _edits(self.grip, post, "fingers", "grip_force")
-            self.mass = gui.add_number(
-                "Mass (g)",
-                initial_value=200.0,
-                step=1.0,  # no client min: the server refuses and says why
-            )
-            _edits(self.mass, post, "object", "mass", lambda grams: grams / 1e3)
+            with self._form("mass"):
+                self.mass = self._field("mass", "Mass (g)", 0.2, to_si=_m, from_si=_mm)
             gui.add_markdown("Where the fingers hold the object at the start (object pose):")
-            self.start_x = gui.add_number("Start x (mm)", initial_value=0.0, step=0.5)
-            self.start_z = gui.add_number("Start z (mm)", initial_value=0.0, step=0.5)
-            self.start_t = gui.add_number("Start θ (deg)", initial_value=0.0, step=1.0)
-            for h in (self.start_x, self.start_z, self.start_t):
-                h.on_update(_user(post, "start_fields", lambda e: None))
+            with self._form("start"):
+                self.start_x = self._field("start", "Start x (mm)", 0.0, to_si=_m, from_si=_mm)
+                self.start_z = self._field("start", "Start z (mm)", 0.0, to_si=_m, from_si=_mm)
+                self.start_t = self._field(
+                    "start", "Start θ (deg)", 0.0, to_si=math.radians, from_si=math.degrees
+                )
             self.hold = gui.add_markdown("")
 
         with gui.add_folder("Pushers") as self.pusher_folder:
@@ -103,22 +120,25 @@ class SceneGui:
                 "Along boundary (mm)", min=0.0, max=100.0, step=0.5, initial_value=0.0
             )
             self.position.on_update(_user(post, "pusher_move", lambda e: None))
-            self.length = gui.add_number("Length (mm, 0 = point)", initial_value=10.0, min=0.0)
-            self.length.on_update(_user(post, "pusher_move", lambda e: None))
+            with self._form("length"):
+                self.length = self._field(
+                    "length", "Length (mm, 0 = point)", 0.01, to_si=_m, from_si=_mm
+                )
             self.add_remove = gui.add_button_group("Pusher", ("Add", "Remove"))
             self.add_remove.on_click(_user(post, "pusher_button"))
 
         with gui.add_folder("Goal"):
-            self.goal_x = gui.add_number("Goal x (mm)", initial_value=0.0, step=0.5)
-            self.goal_z = gui.add_number("Goal z (mm)", initial_value=0.0, step=0.5)
-            self.goal_t = gui.add_number("Goal θ (deg)", initial_value=0.0, step=1.0)
-            for h in (self.goal_x, self.goal_z, self.goal_t):
-                h.on_update(_user(post, "goal_fields", lambda e: None))
+            with self._form("goal"):
+                self.goal_x = self._field("goal", "Goal x (mm)", 0.0, to_si=_m, from_si=_mm)
+                self.goal_z = self._field("goal", "Goal z (mm)", 0.0, to_si=_m, from_si=_mm)
+                self.goal_t = self._field(
+                    "goal", "Goal θ (deg)", 0.0, to_si=math.radians, from_si=math.degrees
+                )
             gui.add_markdown("Drag the green ghost's gizmo: X, Z and rotation about Y.")
 
         with gui.add_folder("Planner"):
-            self.seed = gui.add_number("Seed", initial_value=0, min=0, step=1)
-            _edits(self.seed, post, "planner", "seed", int)
+            with self._form("seed"):
+                self.seed = self._field("seed", "Seed", 0, integer=True)
             self.time_limit = gui.add_slider(
                 "Time budget (s)", min=0.1, max=20.0, step=0.1, initial_value=5.0
             )
@@ -127,23 +147,17 @@ class SceneGui:
                 "Robustness margin", min=0.0, max=0.9, step=0.01, initial_value=0.0
             )
             _edits(self.margin, post, "planner", "margin")
-            self.switch_overs = gui.add_number(
-                "Search on until ≤ switch-overs",
-                initial_value=0,
-                min=0,
-                step=1,
-                hint="A threshold, not a cap: the search keeps improving until a plan has at "
-                "most this many switch-overs. If the budget ends first, the best plan found "
-                "is shown, with more; the status line says so. Ignored while 'Stop at first "
-                "plan' is on.",
-            )
-            self.switch_overs.on_update(
-                _user(
-                    post,
-                    "edit",
-                    lambda e: {"planner": {"max_switch_overs": int(e.target.value)}},
+            with self._form("switch_overs"):
+                self.switch_overs = self._field(
+                    "switch_overs",
+                    "Search on until ≤ switch-overs",
+                    0,
+                    integer=True,
+                    hint="A threshold, not a cap: the search keeps improving until a plan has "
+                    "at most this many switch-overs. If the budget ends first, the best plan "
+                    "found is shown, with more; the status line says so. Ignored while 'Stop "
+                    "at first plan' is on.",
                 )
-            )
             self.first_plan = gui.add_checkbox(
                 "Stop at first plan",
                 initial_value=True,
@@ -179,6 +193,24 @@ class SceneGui:
             self.show_wrench.on_update(_user(post, "view"))
             self.show_forces = gui.add_checkbox("Force arrows", initial_value=True)
             self.show_forces.on_update(_user(post, "view"))
+
+    def _form(self, group: str):
+        """A label-less form for one group of numeric fields: its submit (a person's Enter,
+        or leaving a box) posts ``("commit", group)``."""
+        form = self.server.gui.add_form(None)
+        self.groups.setdefault(group, [])
+
+        def submitted(event) -> None:
+            if event.client is not None:
+                self.post("commit", group)
+
+        form.on_submit(submitted)
+        return form
+
+    def _field(self, group: str, label: str, value: float, **kw) -> NumberField:
+        field = add_number_field(self.server.gui, label, value, **kw)
+        self.groups[group].append(field)
+        return field
 
     def _outcome_panel(self, gui, post: Post) -> None:
         """A window over the scene: the status line, playback and its per-step plot, and a
@@ -227,41 +259,30 @@ class SceneGui:
     def load(self, scenario: Scenario, selected: int = 0) -> None:
         """Show a scenario's values (server-side sets: they do not re-plan)."""
         spec = scenario.spec
-        self.finger_friction.value = spec.fingers.friction
-        self.grip.value = spec.fingers.grip_force
-        self.mass.value = round(spec.object.mass * 1e3, 3)
+        show_on_slider(self.finger_friction, spec.fingers.friction, 0.0, 1.5)
+        show_on_slider(self.grip, spec.fingers.grip_force, 0.5, 40.0)
         p = spec.planner
-        self.seed.value = p.seed
-        self.time_limit.value = min(max(p.time_limit, 0.1), 20.0)
-        self.margin.value = p.margin
-        self.switch_overs.value = p.max_switch_overs
-        self.set_goal(spec.goal)
-        self.set_start(spec.start)
+        show_on_slider(self.time_limit, p.time_limit, 0.1, 20.0)
+        show_on_slider(self.margin, p.margin, 0.0, 0.9)
+        self.show_fields(scenario)
         self.rebuild_pushers(scenario, selected)
 
+    def show_fields(self, scenario: Scenario) -> None:
+        """Every numeric field but the selected pusher's length shows the value in use."""
+        spec = scenario.spec
+        self.mass.show(spec.object.mass)
+        self.seed.show(spec.planner.seed)
+        self.switch_overs.show(spec.planner.max_switch_overs)
+        self.set_goal(spec.goal)
+        self.set_start(spec.start)
+
     def set_goal(self, goal) -> None:
-        self.goal_x.value = round(goal[0] * 1e3, 2)
-        self.goal_z.value = round(goal[1] * 1e3, 2)
-        self.goal_t.value = round(math.degrees(goal[2]), 2)
+        for field, v in zip((self.goal_x, self.goal_z, self.goal_t), goal, strict=True):
+            field.show(v)
 
     def set_start(self, start) -> None:
-        self.start_x.value = round(start[0] * 1e3, 2)
-        self.start_z.value = round(start[1] * 1e3, 2)
-        self.start_t.value = round(math.degrees(start[2]), 2)
-
-    def start_from_fields(self) -> list[float]:
-        return [
-            self.start_x.value / 1e3,
-            self.start_z.value / 1e3,
-            math.radians(self.start_t.value),
-        ]
-
-    def goal_from_fields(self) -> list[float]:
-        return [
-            self.goal_x.value / 1e3,
-            self.goal_z.value / 1e3,
-            math.radians(self.goal_t.value),
-        ]
+        for field, v in zip((self.start_x, self.start_z, self.start_t), start, strict=True):
+            field.show(v)
 
     def rebuild_pushers(self, scenario: Scenario, selected: int = 0) -> None:
         for h in self.pusher_sliders:
@@ -270,7 +291,11 @@ class SceneGui:
         with self.pusher_list:
             for i, p in enumerate(scenario.spec.pushers):
                 s = self.server.gui.add_slider(
-                    f"μ {p.name}", min=0.0, max=1.5, step=0.01, initial_value=p.friction
+                    f"μ {p.name}",
+                    min=0.0,
+                    max=max(1.5, p.friction),
+                    step=0.01,
+                    initial_value=p.friction,
                 )
                 s.on_update(
                     _user(
@@ -290,7 +315,7 @@ class SceneGui:
         shape = pusher_shapes(scenario)[index]
         self.position.max = round(perimeter(scenario.profile) * 1e3, 1)
         self.position.value = round(arc_position(scenario.profile, shape.center) * 1e3, 1)
-        self.length.value = round(shape.length * 1e3, 2)
+        self.length.show(shape.length)
 
     def selected_index(self, scenario: Scenario) -> int:
         names = scenario.pusher_names

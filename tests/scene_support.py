@@ -122,10 +122,11 @@ def mismatches(server_nodes: dict, page_nodes: dict) -> list[str]:
 
 
 def gui_input(page, label: str):
-    """The text box of the GUI control labelled ``label`` (number inputs and sliders)."""
+    """The text box of the GUI control labelled ``label`` (numeric fields, sliders)."""
     return page.locator(
         f"xpath=//label[normalize-space()='{label}']"
-        "/ancestor::div[contains(@class,'mantine-Flex-root')][1]//input[@type='text']"
+        "/ancestor::div[contains(@class,'mantine-Flex-root')][1]"
+        "//input[not(@type) or @type='text']"
     ).first
 
 

@@ -4,6 +4,7 @@ port, its planning worker process), driven by the events its GUI callbacks post.
 from __future__ import annotations
 
 import json
+import re
 import time
 from types import SimpleNamespace
 
@@ -54,6 +55,47 @@ def test_geometry_helpers():
     seg = place_on_boundary(profile, 0.005, 0.01)["segment"]
     assert seg == [[-0.05, -0.0125], [-0.04, -0.0125]]
     assert "point" in place_on_boundary(profile, 0.1 + 0.0125, 0.0)
+
+
+@pytest.mark.parametrize(
+    "text, integer, want",
+    [
+        ("12", False, 12.0),
+        (" -5 ", False, -5.0),
+        ("\u22125", False, -5.0),  # a typographic minus, as pasted
+        (".5", False, 0.5),
+        ("2.5e-3", False, 0.0025),
+        ("1e3", True, 1000),
+        ("18446744073709551615", True, 2**64 - 1),  # exact: a 64-bit seed
+        ("abc", False, "'abc' is not a number"),
+        ("", False, "the box is empty"),
+        ("1e400", False, "'1e400' is not a finite number"),
+        ("nan", False, "'nan' is not a number"),
+        ("inf", False, "'inf' is not a number"),
+        ("0x10", False, "'0x10' is not a number"),
+        ("1,5", False, "'1,5' is not a number"),
+        ("2.5", True, "'2.5' is not a whole number"),
+    ],
+)
+def test_typed_numbers(text, integer, want):
+    from server.scene_fields import parse_number
+
+    if isinstance(want, str):
+        with pytest.raises(ValueError, match=re.escape(want)):
+            parse_number(text, integer=integer)
+    else:
+        got = parse_number(text, integer=integer)
+        assert got == want and type(got) is type(want)
+
+
+def test_numbers_as_the_boxes_show_them():
+    from server.scene_fields import format_number
+
+    assert format_number(0.1 + 0.2, 3) == "0.3"
+    assert format_number(202.0, 3) == "202"
+    assert format_number(-0.0001, 3) == "0"
+    assert format_number(12.3456, 3) == "12.346"
+    assert format_number(7, 3) == "7"
 
 
 @pytest.mark.parametrize("name", ["square-prism-offset-low-friction", "square-prism-pivot"])
@@ -107,7 +149,7 @@ def test_pushers_goal_and_upload(scene):
     st = wait_finished(scene, job)
     assert st["scenario"]["pushers"][0]["friction"] == 0.8
 
-    scene.gui.length.value = 0.0  # a point pusher ...
+    scene.gui.length.handle.value = "0"  # a point pusher (the length box, as typed) ...
     scene.gui.position.value = 50.0  # ... 50 mm along the boundary (bottom edge)
     scene.post("pusher_button", "Add")
     st = wait_finished(scene, st["job"])
@@ -124,7 +166,7 @@ def test_pushers_goal_and_upload(scene):
     scene.post("goal_drag", gizmo)
     st = wait_finished(scene, st["job"])
     assert st["scenario"]["goal"] == pytest.approx([0.01, 0.001, 0.05])
-    assert scene.gui.goal_t.value == pytest.approx(np.degrees(0.05), abs=0.01)
+    assert float(scene.gui.goal_t.handle.value) == pytest.approx(np.degrees(0.05), abs=1e-3)
 
     spec = scene.scenario.spec.model_dump(mode="json")
     spec["name"] = "my-upload"
@@ -200,24 +242,61 @@ def test_refused_values_revert_and_clamps_show(scene):
 
     job = settled(scene)["job"]
     used = scene.scenario.spec.object.mass
-    scene.gui.mass.value = -5.0  # as if typed: the server-side set fires no edit ...
-    scene.post("edit", {"object": {"mass": -0.005}})  # ... the person's edit does
-    time.sleep(0.5)
-    assert "object.mass" in scene.gui.errors.content
-    assert scene.gui.mass.value == pytest.approx(used * 1e3)  # the box shows what is used
+    shown = scene.gui.mass.handle.value
+    assert float(shown) == pytest.approx(used * 1e3)
+    # What a person types is a draft (set here as the browser would) until its form is
+    # submitted (Enter, or leaving the box): then the server parses it, the scenario's
+    # validation judges it, and the box gets the value in use back, with the reason.
+    for typed, why in (
+        ("abc", "'abc' is not a number"),
+        ("", "the box is empty"),
+        ("1e400", "'1e400' is not a finite number"),
+        ("-5", "`object.mass`: must be >= 0.0001 kg"),
+    ):
+        scene.gui.mass.handle.value = typed
+        scene.post("commit", "mass")
+        time.sleep(0.3)
+        assert "Mass (g)" in scene.gui.errors.content and why in scene.gui.errors.content
+        assert scene.gui.mass.handle.value == shown  # the box shows what is used
+        assert scene.scenario.spec.object.mass == used
+    assert scene.state()["job"] == job  # nothing re-planned
+    # A draft that is the value in use, written differently: nothing to re-plan, the box
+    # shows it as the server does.
+    scene.gui.mass.handle.value = f" {shown}.000 "
+    scene.post("commit", "mass")
+    time.sleep(0.3)
+    assert scene.gui.mass.handle.value == shown and scene.state()["job"] == job
+
+    # An integer field: a fraction is refused; the mesh density, checked as an upload is.
+    seed = scene.gui.seed.handle.value
+    scene.gui.seed.handle.value = "2.5"
+    scene.post("commit", "seed")
+    time.sleep(0.3)
+    assert "'2.5' is not a whole number" in scene.gui.errors.content
+    assert scene.gui.seed.handle.value == seed
+    scene.gui.mesh_density.handle.value = "-1"
+    scene.post("commit", "density")
+    time.sleep(0.3)
+    assert "`density`: Input should be greater than 0" in scene.gui.errors.content
+    assert scene.gui.mesh_density.handle.value == "1000"
+    scene.gui.mesh_density.handle.value = "2700"
+    scene.post("commit", "density")
+    time.sleep(0.3)
+    assert scene.gui.mesh_density.used() == 2700.0 and scene.gui.errors.content == ""
     assert scene.state()["job"] == job  # nothing re-planned
 
     total = perimeter(scene.scenario.profile) * 1e3
     scene.gui.position.value = 999.0
-    scene.gui.length.value = 500.0
-    scene.post("pusher_move")
+    scene.gui.length.handle.value = "500"
+    scene.post("commit", "length")
     st = wait_finished(scene, job)
     assert "clamped" in scene.gui.errors.content
     assert scene.gui.position.value <= total + 1e-6
-    assert scene.gui.length.value < 500.0
+    length = float(scene.gui.length.handle.value)
+    assert length < 500.0
     shape = scene.scenario.spec.pushers[scene.gui.selected_index(scene.scenario)]
     seg = np.asarray(shape.segment)
-    assert np.linalg.norm(seg[1] - seg[0]) * 1e3 == pytest.approx(scene.gui.length.value, abs=0.01)
+    assert np.linalg.norm(seg[1] - seg[0]) * 1e3 == pytest.approx(length, abs=1e-3)
     scene.post("load", SCENARIO)
     wait_finished(scene, st["job"])
 
@@ -260,7 +339,7 @@ def test_outcome_in_words_stale_and_the_goal_verdict(scene):
     time.sleep(0.5)
     assert "goal" in scene.gui.errors.content and "off the object" in scene.gui.errors.content
     assert list(scene.scenario.goal) == pytest.approx(goal)
-    assert scene.gui.goal_x.value == pytest.approx(goal[0] * 1e3)
+    assert float(scene.gui.goal_x.handle.value) == pytest.approx(goal[0] * 1e3, abs=1e-3)
     assert tuple(scene.objects.nodes.get("/goal/ghost").color) == GOAL_COLOR  # in use
     # ... and a red ghost where it was asked for, with the reason, said in the status line
     red = scene.objects.nodes.get("/goal_refused/ghost")
@@ -297,8 +376,8 @@ def test_budget_spent_is_said_in_words(scene):
 
 def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
     job = settled(scene)["job"]
-    scene.gui.start_x.value = 3.0
-    scene.post("start_fields")
+    scene.gui.start_x.handle.value = "3"
+    scene.post("commit", "start")
     st = wait_finished(scene, job)
     assert scene.scenario.spec.start[0] == pytest.approx(0.003)
     assert "holds the object" in scene.gui.hold.content
@@ -308,11 +387,12 @@ def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
     # grasp must hold start and goal with planner.hold_margin), saying why, and the mass
     # field goes back to the mass in use.
     mass = scene.scenario.spec.object.mass
-    scene.post("edit", {"object": {"mass": 5.0}})
+    scene.gui.mass.handle.value = "5000"  # typed in grams
+    scene.post("commit", "mass")
     time.sleep(0.5)
     assert "cannot hold" in scene.gui.errors.content and "start" in scene.gui.errors.content
     assert scene.scenario.spec.object.mass == mass
-    assert scene.gui.mass.value == pytest.approx(mass * 1e3)
+    assert float(scene.gui.mass.handle.value) == pytest.approx(mass * 1e3)
     assert scene.state()["job"] == st["job"]
 
     # Without a hold demand (the paper's planner) it is accepted and the scene warns.

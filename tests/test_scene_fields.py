@@ -1,0 +1,79 @@
+"""Numeric fields show the value in use, on every open page (issue 11, item 3).
+
+Viser's number boxes dropped letters in the browser: "abc" left an empty box, the old value
+stayed in use and the server never heard of it. The scene's numeric fields are text boxes
+the server parses: two pages are open, one types into *Mass (g)*; after Enter (or leaving
+the box) both pages show the mass in use, and the message names the field and the reason,
+while the server's scenario is unchanged; a valid mass re-plans and both boxes show it.
+"""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from scene_support import gui_input, open_page, scene_fixture, settled, state, type_into
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
+
+SCENARIO = "square-prism-offset-high-friction"
+LABEL = "Mass (g)"
+
+fields_scene = scene_fixture(SCENARIO, "fields")
+
+
+def box_shows(page, label: str, text: str, timeout: float = 20_000) -> None:
+    """The page's box labelled ``label`` holds exactly ``text``."""
+    page.wait_for_function(
+        "([el, v]) => el.value === v",
+        arg=[gui_input(page, label).element_handle(), text],
+        timeout=timeout,
+    )
+
+
+def says(page, pattern: str, timeout: float = 20_000) -> None:
+    page.get_by_text(re.compile(pattern)).first.wait_for(timeout=timeout)
+
+
+def test_typed_values_revert_or_replan_on_every_page(browser, fields_scene):
+    server = fields_scene
+    st = settled(server, 0)
+    url = server.url + "/scene/"
+    editor, watcher = open_page(browser, url, 1280, 800), open_page(browser, url, 1280, 800)
+    used = st["scenario"]["mass"]
+    shown = f"{used * 1e3:g}"  # 202 g: shown as '202'
+    for page in (editor, watcher):
+        box_shows(page, LABEL, shown)
+
+    refusals = [
+        ("abc", r"'abc' is not a number"),
+        ("", r"the box is empty"),
+        ("1e400", r"'1e400' is not a finite number"),
+        ("-5", r"'-5' → `?object\.mass`?: must be >= 0\.0001 kg"),
+    ]
+    for typed, why in refusals:
+        type_into(editor, LABEL, typed)  # and Enter
+        for page in (editor, watcher):
+            says(page, rf"change refused.*Mass \(g\).*{why}")
+            box_shows(page, LABEL, shown)
+        now = state(server)
+        assert now["scenario"]["mass"] == used and now["job"] == st["job"], typed
+
+    # Leaving the box commits too (no Enter): refused, both pages show the mass in use.
+    box = gui_input(editor, LABEL)
+    box.fill("12x")
+    assert state(server)["scenario"]["mass"] == used  # a draft is not used
+    box.press("Tab")
+    for page in (editor, watcher):
+        says(page, r"change refused.*Mass \(g\).*'12x' is not a number")
+        box_shows(page, LABEL, shown)
+
+    # A valid mass is used: re-planned, both boxes show it, the message goes.
+    type_into(editor, LABEL, "190.50")
+    planned = settled(server, st["job"])
+    assert planned["scenario"]["mass"] == pytest.approx(0.1905)
+    for page in (editor, watcher):
+        box_shows(page, LABEL, "190.5")
+        page.get_by_text(re.compile("change refused")).wait_for(state="detached", timeout=20_000)
+    editor.close()
+    watcher.close()
