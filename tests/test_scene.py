@@ -301,6 +301,22 @@ def test_refused_values_revert_and_clamps_show(scene):
     wait_finished(scene, st["job"])
 
 
+def test_a_slider_shows_a_value_beyond_its_range(scene):
+    """A scenario's 60 s budget is shown as 60 on the 0.1-20 s slider (its range widens),
+    not as a clamped 20 while 60 is used; the next value inside the range narrows it."""
+    from server.scene_gui import show_on_slider
+
+    h = scene.gui.time_limit
+    before = h.value
+    try:
+        show_on_slider(h, 60.0, 0.1, 20.0)
+        assert (h.value, h.min, h.max) == (60.0, 0.1, 60.0)
+        show_on_slider(h, 5.0, 0.1, 20.0)
+        assert (h.value, h.min, h.max) == (5.0, 0.1, 20.0)
+    finally:
+        show_on_slider(h, before, 0.1, 20.0)
+
+
 def test_outcome_in_words_stale_and_the_goal_verdict(scene):
     from server.scene_objects import GOAL_COLOR, GOAL_REFUSED_COLOR
 
