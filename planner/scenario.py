@@ -26,6 +26,7 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from planner.mechanics import geometry
 from planner.mechanics.grasp_hold import GraspHold, grasp_hold
@@ -335,7 +336,10 @@ class ScenarioSpec(_Model):
                 field = "fingers.radius" if pose == "start" and kind == "overhang" else pose
                 problems.append(f"{field}: {reason}")
         if problems:
-            raise ValueError("\n".join(problems))
+            # Its own error type: the document is well formed, the poses are refused on
+            # physical grounds (a sweep records such a cell instead of refusing the sweep).
+            problems = "\n".join(problems)
+            raise PydanticCustomError(REST_POSE_ERROR, "{problems}", {"problems": problems})
         return self
 
 
@@ -483,12 +487,19 @@ def merge_changes(base: dict, changes: dict) -> None:
             base[key] = value
 
 
-class ScenarioError(ValueError):
-    """A scenario was refused; ``errors`` lists (field, reason) pairs."""
+REST_POSE_ERROR = "rest_pose"
+"""The pydantic error type of :func:`rest_pose_problems` at the start or the goal."""
 
-    def __init__(self, source: str, errors: list[tuple[str, str]]):
+
+class ScenarioError(ValueError):
+    """A scenario was refused; ``errors`` lists (field, reason) pairs. ``rest_pose``: every
+    reason is that the object cannot be left at the start or the goal
+    (:func:`rest_pose_problems`), i.e. the document is well formed and the refusal physical."""
+
+    def __init__(self, source: str, errors: list[tuple[str, str]], *, rest_pose: bool = False):
         self.source = source
         self.errors = errors
+        self.rest_pose = rest_pose
         lines = "\n".join(f"  {field}: {reason}" for field, reason in errors)
         super().__init__(f"invalid scenario {source}:\n{lines}")
 
@@ -500,9 +511,10 @@ def describe_validation_error(exc: ValidationError) -> list[tuple[str, str]]:
         loc = ".".join(str(x) for x in err["loc"])
         msg = err["msg"].removeprefix("Value error, ")
         # A model-level check names the field it means, one reason a line: "goal: ...".
-        lines = msg.split("\n") if err["type"] == "value_error" else [msg]
+        model_level = err["type"] in ("value_error", REST_POSE_ERROR)
+        lines = msg.split("\n") if model_level else [msg]
         for line in lines:
-            named = _NAMED.match(line) if err["type"] == "value_error" else None
+            named = _NAMED.match(line) if model_level else None
             if named:
                 out.append((f"{loc}.{named.group(1)}" if loc else named.group(1), named.group(2)))
             else:
@@ -521,7 +533,8 @@ def parse_scenario(data: dict | str, source: str = "<document>") -> Scenario:
         else:
             spec = ScenarioSpec.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(source, describe_validation_error(exc)) from None
+        rest_pose = all(err["type"] == REST_POSE_ERROR for err in exc.errors())
+        raise ScenarioError(source, describe_validation_error(exc), rest_pose=rest_pose) from None
     return Scenario(spec)
 
 

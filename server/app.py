@@ -323,15 +323,17 @@ def _check(body: CheckRequest) -> dict[str, Any]:
     return _clean(answer.to_dict())
 
 
-def _prepare(scenario, items, limits, prefix) -> list[dict[str, Any]]:
+def _prepare(scenario, items, limits, prefix, *, record_refused=False) -> list[dict[str, Any]]:
     """Rows to queue, each scenario validated and its mechanics built (what ``check``
-    refuses is refused here too, up front)."""
+    refuses is refused here too, up front); ``record_refused``: see
+    :func:`server.models.prepare_rows`."""
     return prepare_rows(
         scenario,
         items,
         max_time_limit=limits["max_time_limit"],
         field_prefix=prefix,
         check=lambda sc, pre: _mechanics_of(sc, field=f"{pre}scenario", to_refuse=True),
+        record_refused=record_refused,
     )
 
 
@@ -639,9 +641,26 @@ def _api_router() -> APIRouter:
                     ]
                 )
             scenario = resolve_scenario(body.scenario)
-            # The common overrides first: their errors name the top-level field.
-            _prepare(scenario, [body.common_changes()], limits, None)
-            rows = _prepare(scenario, body.item_changes(), limits, lambda i: f"{kind}.{i}.")
+            # The common overrides first: their errors name the top-level field. An item
+            # whose start or goal the grasp cannot keep is recorded as refused (a sweep's
+            # answer for that cell), not an error of the batch, unless every item is.
+            common_refusal = None
+            try:
+                _prepare(scenario, [body.common_changes()], limits, None)
+            except InputError as exc:
+                if exc.rest_pose is None:
+                    raise
+                common_refusal = exc
+            try:
+                rows = _prepare(
+                    scenario,
+                    body.item_changes(),
+                    limits,
+                    lambda i: f"{kind}.{i}.",
+                    record_refused=True,
+                )
+            except InputError as exc:
+                raise (common_refusal if exc.rest_pose and common_refusal else exc) from None
             return scenario.name, rows, body.model_dump(mode="json", exclude_none=True)
 
         name, rows, request_doc = await validated(request, BatchRequest, prepare)
@@ -690,7 +709,7 @@ def _batch_response(batch: dict[str, Any]) -> dict[str, Any]:
     for job in batch["items"]:
         s = job["summary"] or {}
         by_status[job["status"]] = by_status.get(job["status"], 0) + 1
-        if job["status"] == "done":
+        if job["status"] in ("done", "refused"):  # a refused item: the regrasp fails there
             done += 1
             found += bool(s.get("found"))
             if s.get("planning_time_s") is not None:

@@ -72,7 +72,9 @@ CREATE TABLE IF NOT EXISTS batches (
 CREATE TABLE IF NOT EXISTS scenarios (hash TEXT PRIMARY KEY, doc TEXT NOT NULL);
 """
 
-FINISHED = ("done", "failed", "cancelled", "interrupted")
+FINISHED = ("done", "failed", "cancelled", "interrupted", "refused")
+"""The final statuses: "refused" is a batch item never queued, its start or goal one the grasp
+cannot keep (:func:`server.models.prepare_rows`)."""
 
 INTERRUPTED_MESSAGE = "the server stopped while this plan was running"
 
@@ -209,7 +211,8 @@ class JobStore:
     def insert_jobs(self, jobs: Iterable[dict[str, Any]], batch: dict[str, Any] | None = None):
         """Insert queued jobs (and their batch) in one transaction. A job gives its
         scenario as ``base`` (a document) and ``changes`` (merged on top), or as
-        ``scenario`` (the whole document)."""
+        ``scenario`` (the whole document); one with ``status`` "refused" (and its
+        ``error``) goes in finished."""
         with self._lock, self._db:
             hashes: dict[str, str] = {}
 
@@ -225,6 +228,8 @@ class JobStore:
                     {
                         "batch_id": None,
                         "batch_index": None,
+                        "status": "queued",
+                        "error": None,
                         **{k: v for k, v in job.items() if k not in ("base", "scenario")},
                         "scenario_hash": put(doc),
                         "scenario_changes": json.dumps(job.get("changes") or {}),
@@ -243,12 +248,14 @@ class JobStore:
                     ":request, :scenario_hash)",
                     {**batch, "request": json.dumps(request), "scenario_hash": digest},
                 )
+            for row in rows:
+                row["finished_at"] = None if row["status"] == "queued" else row["created_at"]
             self._db.executemany(
                 "INSERT INTO jobs (id, batch_id, batch_index, status, scenario_name, "
-                "scenario_hash, scenario_changes, overrides, time_limit, created_at, progress, "
-                "summary) VALUES (:id, :batch_id, :batch_index, 'queued', :scenario_name, "
-                ":scenario_hash, :scenario_changes, :overrides, :time_limit, :created_at, "
-                "'{}', '{}')",
+                "scenario_hash, scenario_changes, overrides, time_limit, created_at, "
+                "finished_at, progress, summary, error) VALUES (:id, :batch_id, :batch_index, "
+                ":status, :scenario_name, :scenario_hash, :scenario_changes, :overrides, "
+                ":time_limit, :created_at, :finished_at, '{}', '{}', :error)",
                 rows,
             )
 
@@ -387,7 +394,7 @@ class JobStore:
         with self._lock:
             rows = self._db.execute(
                 "SELECT b.id, b.scenario_name, b.created_at, b.size, "
-                "SUM(j.status IN ('done', 'failed', 'cancelled', 'interrupted')) AS finished, "
+                f"SUM(j.status IN {FINISHED}) AS finished, "
                 "SUM(j.status = 'done' AND json_extract(j.summary, '$.found')) AS found "
                 "FROM batches b LEFT JOIN jobs j ON j.batch_id = b.id "
                 "GROUP BY b.id ORDER BY b.created_at DESC LIMIT ?",

@@ -39,9 +39,10 @@ from planner.scenario import (
     builtin_names,
     load_scenario,
 )
+from server.jobs import FINISHED
 
-JobStatus = Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
-FINAL_STATUSES: frozenset[str] = frozenset({"done", "failed", "cancelled", "interrupted"})
+JobStatus = Literal["queued", "running", "done", "failed", "cancelled", "interrupted", "refused"]
+FINAL_STATUSES: frozenset[str] = frozenset(FINISHED)
 
 # Absolute caps that the schema states; the server's configured limits (lower) are checked
 # in the handlers so that they can be set per deployment.
@@ -418,7 +419,9 @@ class BatchSummary(BaseModel):
     finished: int
     by_status: dict[str, int]
     found: int
-    success_rate: float | None = Field(description="found / done, null before any is done.")
+    success_rate: float | None = Field(
+        description="found / (done + refused), null before any is done or refused."
+    )
     median_planning_time_s: float | None
     mean_planning_time_s: float | None
     all_finished: bool
@@ -462,10 +465,15 @@ class InputError(Exception):
         *,
         status: int = 422,
         kind: str = "invalid request",
+        rest_pose: list[tuple[str, str]] | None = None,
     ):
         self.errors = errors
         self.status = status
         self.kind = kind
+        # Set when every reason is that the object cannot be left at the start or the goal,
+        # a physical verdict on well-formed input (ScenarioError.rest_pose): the (pose,
+        # reason) pairs, as the scenario's validation gave them.
+        self.rest_pose = rest_pose
         super().__init__("; ".join(f"{f}: {r}" for f, r in errors))
 
 
@@ -605,7 +613,7 @@ def overridden(
                     errors.append(
                         (f"{prefix}scenario", f"with the overrides applied: {path}: {reason}")
                     )
-            raise InputError(errors) from None
+            raise InputError(errors, rest_pose=exc.errors if exc.rest_pose else None) from None
     limit = scenario.spec.planner.time_limit
     if max_time_limit is not None and limit > max_time_limit:
         field = f"{prefix}time_limit" if "time_limit" in changes else "scenario.planner.time_limit"
@@ -628,15 +636,31 @@ def prepare_rows(
     max_time_limit: float | None = None,
     field_prefix: Callable[[int], str] | None = None,
     check: Callable[[Scenario, str], None] | None = None,
+    record_refused: bool = False,
 ) -> list[dict[str, Any]]:
     """Rows to queue, one per item of overrides: each validated (``check(scenario,
     prefix)`` may refuse more), stored as the shared base document and the item's changes
-    (the job store keeps the base once: a batch does not store its scenario per item)."""
+    (the job store keeps the base once: a batch does not store its scenario per item).
+
+    With ``record_refused``, an item whose start or goal the grasp cannot keep (the object
+    off the fingers, the patch past an edge, the grasp alone unable to hold it) is not an
+    error but a row with ``status`` ``"refused"`` and the reasons in ``error``: in a sweep
+    over grip force or goals such a cell is part of the answer. Malformed or out-of-bounds
+    values still refuse the whole request, and so does a request whose every item is
+    refused (nothing would be planned): it raises the first item's refusal."""
     base = scenario.spec.model_dump_json()
     rows = []
+    first_refusal = None
     for i, changes in enumerate(items):
         prefix = field_prefix(i) if field_prefix else ""
-        sc, top = overridden(scenario, changes, max_time_limit=max_time_limit, prefix=prefix)
+        try:
+            sc, top = overridden(scenario, changes, max_time_limit=max_time_limit, prefix=prefix)
+        except InputError as exc:
+            if not (record_refused and exc.rest_pose):
+                raise
+            first_refusal = first_refusal or exc
+            rows.append(_refused_row(scenario, base, changes, exc))
+            continue
         if check is not None:
             check(sc, prefix)
         rows.append(
@@ -648,7 +672,24 @@ def prepare_rows(
                 "time_limit": float(sc.spec.planner.time_limit),
             }
         )
+    if first_refusal is not None and all(row.get("status") == "refused" for row in rows):
+        raise first_refusal
     return rows
+
+
+def _refused_row(
+    scenario: Scenario, base: str, changes: dict[str, Any], exc: InputError
+) -> dict[str, Any]:
+    reason = "; ".join(f"{pose}: {why}" for pose, why in exc.rest_pose)
+    return {
+        "scenario_name": scenario.name,
+        "base": base,
+        "changes": override_changes(scenario, changes),
+        "overrides": changes,
+        "time_limit": float(changes.get("time_limit") or scenario.spec.planner.time_limit),
+        "status": "refused",
+        "error": f"refused: {reason}",
+    }
 
 
 __all__ = [

@@ -61,9 +61,10 @@ TABLE_COLUMNS = (
     "overrides",
 )
 """The table's columns, in order (a value is empty where a sweep does not set it)."""
-FINAL = ("done", "failed", "cancelled", "interrupted")
-RESUMED = ("done", "failed")
-"""Rows of an output file that a resumed sweep keeps (the others run again)."""
+RESUMED = ("done", "failed", "refused")
+"""Rows of an output file that a resumed sweep keeps (the others run again), and the rows
+the maps and the success rate count: a "refused" cell, whose start or goal the grasp
+cannot keep, is one where the regrasp does not work."""
 MAX_ITEMS = 100_000
 
 
@@ -448,19 +449,21 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     """Plan every item of ``sweep`` on ``engine``; the table, sorted by index.
 
-    With ``out``, rows already there (done or failed, matched by their overrides) are
-    kept, not planned again, and the file is written as rows finish (CSV: appended at
-    once; Parquet: rewritten every ``flush_every`` s), then rewritten in order at the
-    end. ``on_row(row, finished, total)`` follows progress. Raises
-    :class:`server.models.InputError` for overrides the scenario refuses."""
+    With ``out``, rows already there (done, failed or refused, matched by their
+    overrides) are kept, not planned again, and the file is written as rows finish (CSV:
+    appended at once; Parquet: rewritten every ``flush_every`` s), then rewritten in order
+    at the end. ``on_row(row, finished, total)`` follows progress. A cell whose start or
+    goal the grasp cannot keep is a "refused" row, not planned; other overrides the
+    scenario refuses raise :class:`server.models.InputError`."""
     import queue
     import secrets
     import time
 
-    from server.workers import prepare_jobs
+    from planner.scenario import merge_changes
+    from server.models import prepare_rows
 
     items = sweep.items()
-    prepared = prepare_jobs(scenario, items)
+    prepared = prepare_rows(scenario, items, record_refused=True)
     kept: dict[str, dict[str, Any]] = {}
     if out is not None and out.exists():
         kept = {r["overrides"]: r for r in read_table(out) if r["status"] in RESUMED}
@@ -470,6 +473,8 @@ def run_sweep(
         old = kept.get(item_key(item))
         if old is not None:
             rows[i] = {**old, "index": i}
+        elif prep.get("status") == "refused":
+            rows[i] = table_row(i, item, "refused", None, prep["error"], sweep.goals)
         else:
             todo.append((i, item, prep))
     if out is not None:
@@ -480,9 +485,11 @@ def run_sweep(
     done: queue.Queue = queue.Queue()
     token = secrets.token_hex(4)
     for i, _item, prep in todo:
+        doc = json.loads(prep["base"])
+        merge_changes(doc, prep["changes"])
         engine.submit(
             f"sweep-{token}-{i}",
-            prep["scenario"],
+            json.dumps(doc, separators=(",", ":")),
             {},
             on_event=_ignore,
             on_done=lambda outcome, i=i: done.put((i, outcome)),
@@ -594,6 +601,12 @@ def sweep_main(args) -> int:
             + (f" ({rate:.0%})" if rate is not None else "")
             + (f", median planning time {med * 1e3:.1f} ms" if med is not None else "")
         )
+        refused = total["by_status"].get("refused", 0)
+        if refused:
+            print(
+                f"{refused} refused without planning: the grasp cannot keep the object at "
+                "their start or goal (the table's error column says why)"
+            )
         if out is not None:
             print(f"table written to {out}")
         if args.plot:

@@ -33,7 +33,7 @@ from server.engine import (
     usable_cores,
 )
 
-__all__ = ["JobManager", "QueueFullError", "job_error_message", "plan_summary", "prepare_jobs"]
+__all__ = ["JobManager", "QueueFullError", "job_error_message", "plan_summary"]
 from server.jobs import INTERRUPTED_MESSAGE, JobStore
 
 log = logging.getLogger("uvicorn.error")
@@ -260,7 +260,9 @@ class JobManager:
     ) -> tuple[str | None, list[str]]:
         """Queue one job per overrides dict; a batch when ``batch_request`` is given.
         All or nothing: the overrides of every item are validated first."""
-        rows = prepare_jobs(
+        from server.models import prepare_rows
+
+        rows = prepare_rows(
             scenario, items, max_time_limit=max_time_limit, field_prefix=field_prefix
         )
         return self.submit_prepared(scenario.name, rows, batch_request=batch_request)
@@ -272,8 +274,10 @@ class JobManager:
         *,
         batch_request: dict[str, Any] | None = None,
     ) -> tuple[str | None, list[str]]:
-        """Queue rows made by :func:`prepare_jobs` (which may run in a thread)."""
-        if len(self._queue) + len(rows) > self.max_queued:
+        """Queue rows made by :func:`server.models.prepare_rows` (which may run in a
+        thread); a "refused" row is stored finished, not queued."""
+        queued = sum(row.get("status", "queued") == "queued" for row in rows)
+        if len(self._queue) + queued > self.max_queued:
             raise QueueFullError(
                 f"{len(self._queue)} plans are queued; the server holds at most {self.max_queued}"
             )
@@ -302,6 +306,8 @@ class JobManager:
         )
         self.store.insert_jobs(rows, batch)
         for row in rows:
+            if row.get("status", "queued") != "queued":
+                continue
             self._live[row["id"]] = _Live(row["id"], row["time_limit"])
             self._queue.append(row["id"])
         self._dispatch()
@@ -612,36 +618,6 @@ class JobManager:
                 live.kill_reason = live.kill_reason or "the planner did not stop in time"
                 self.engine.abandon(live.id, live.worker)
                 self._finish(live, "failed", error=live.kill_reason)
-
-
-def prepare_jobs(
-    scenario,
-    items: list[dict[str, Any]],
-    *,
-    max_time_limit: float | None = None,
-    field_prefix: Callable[[int], str] | None = None,
-) -> list[dict[str, Any]]:
-    """Validate each item's overrides against the scenario (raises
-    :class:`server.models.InputError`); the rows to queue. Pure: safe in any thread."""
-    from server.models import apply_overrides
-
-    rows = []
-    for i, changes in enumerate(items):
-        sc = apply_overrides(
-            scenario,
-            changes,
-            max_time_limit=max_time_limit,
-            prefix=field_prefix(i) if field_prefix else "",
-        )
-        rows.append(
-            {
-                "scenario_name": sc.name,
-                "scenario": sc.spec.model_dump_json(),
-                "overrides": changes,
-                "time_limit": float(sc.spec.planner.time_limit),
-            }
-        )
-    return rows
 
 
 def plan_summary(plan: dict[str, Any]) -> dict[str, Any]:

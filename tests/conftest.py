@@ -291,7 +291,7 @@ def run_prepush(*args: str, check: bool = False) -> subprocess.CompletedProcess:
 
 # Plain functions for API tests (``from conftest import wait_for_job, read_events``).
 
-FINAL = {"done", "failed", "cancelled", "interrupted"}
+FINAL = {"done", "failed", "cancelled", "interrupted", "refused"}
 QUICK = "square-prism-offset-high-friction"
 """A built-in that plans in milliseconds."""
 UNREACHABLE_GOAL = [0.02, 0.0, 0.0]

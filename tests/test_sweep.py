@@ -152,6 +152,7 @@ def test_sweep_cli_parquet(tmp_path):
     [
         (("--grid", "mass=1:2:3"), "--grid 'mass=1:2:3'"),
         (("--grid", "grip_force=-1,9"), "grip_force"),
+        (("--grid", "grip_force=1,2"), "grip_force: the grasp alone cannot hold"),  # all refused
         (("--out", "t.txt"), ".csv or .parquet"),
         (("--trials", "0"), "--trials"),
     ],
@@ -215,3 +216,51 @@ def test_batch_sweep_table_maps_and_page(api):
     assert listed[0]["id"] == batch["id"] and listed[0]["finished"] == 8
     assert "/batches/" in api.get("/").text
     assert api.get("/api/batches/nope/table").status_code == 404
+
+
+# The grasp alone holds the square prism at its start (the COM on the patch centre, so no
+# torque) while 2 mu F (1 - hold margin) >= m g: with m = 0.202 kg, mu = 0.5 and the 15%
+# margin, F >= 0.202 * 9.81 / (2 * 0.5 * 0.85) = 2.33 N. At 2 N a plan is not even asked
+# for; at the built-in's 9.6 N it is.
+REFUSED_GRIP, HELD_GRIP = 2.0, 9.6
+
+
+def test_sweep_cli_records_a_cell_the_grasp_cannot_hold(tmp_path):
+    out = tmp_path / "grip.csv"
+    grid = f"grip_force={REFUSED_GRIP},{HELD_GRIP}"
+    run = _sweep("--grid", grid, "--time-limit", "20", "--out", str(out), "--json")
+    assert run.returncode == 0, run.stderr[-2000:]
+    refused, held = _read(out)
+    assert (refused["status"], refused["found"]) == ("refused", "False")
+    assert refused["error"].startswith("refused: start: the grasp alone cannot hold")
+    assert refused["planning_time_s"] == "" and refused["tree_size"] == ""
+    assert (held["status"], held["found"]) == ("done", "True")
+    summary = json.loads(run.stdout)["summary"]
+    assert summary["by_status"] == {"refused": 1, "done": 1}
+    assert summary["success_rate"] == 0.5  # the refused cell is one where the regrasp fails
+    # A value out of bounds still refuses the whole sweep, naming the field.
+    bad = _sweep("--grid", "grip_force=-1,9.6", "--out", str(tmp_path / "bad.csv"))
+    assert bad.returncode == 2 and "grip_force" in bad.stderr
+
+
+def test_batch_records_a_cell_the_grasp_cannot_hold(api):
+    from conftest import wait_for_job
+
+    body = {"scenario": QUICK, "grid": {"grip_force": [REFUSED_GRIP, HELD_GRIP]}}
+    r = api.post("/api/batches", json=body | {"time_limit": 20.0})
+    assert r.status_code == 202, r.text
+    refused_id, held_id = r.json()["jobs"]
+    refused = api.get(f"/api/plans/{refused_id}").json()
+    assert refused["status"] == "refused" and refused["plan"] is None
+    assert "start: the grasp alone cannot hold" in refused["error"]
+    assert wait_for_job(api, held_id)["status"] == "done"
+    batch = api.get(f"/api/batches/{r.json()['id']}").json()
+    assert batch["summary"]["by_status"] == {"refused": 1, "done": 1}
+    assert batch["summary"]["all_finished"] and batch["summary"]["success_rate"] == 0.5
+    m = api.get(f"/api/batches/{r.json()['id']}/maps").json()
+    assert m["x_values"] == [REFUSED_GRIP, HELD_GRIP] and m["success_rate"] == [[0.0, 1.0]]
+    # A plan on its own is still refused up front, the grip named.
+    one = api.post("/api/plans", json={"scenario": QUICK, "grip_force": REFUSED_GRIP})
+    assert one.status_code == 422 and "grip_force" in one.text
+    # A refused job is finished: it can be deleted like any other.
+    assert api.delete(f"/api/plans/{refused_id}").status_code == 204
