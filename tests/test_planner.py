@@ -493,6 +493,22 @@ def test_generic_core_steers_into_what_the_labels_can_do():
         assert steps[:, label].all()
 
 
+def test_a_steered_branch_stops_where_it_arrives_in_the_goal_region():
+    """Near its target a steered step is at most the remaining distance, at an angle to
+    it, so a branch that went on would creep closer for many tiny steps. With the wedge
+    labels the goal at 45 degrees is reached by steps 30 degrees off: the first goal
+    extension reaches the goal region and ends on the node that arrived: the last node
+    of the tree, the plan's end, and the only node in the region."""
+    goal = np.array([0.01, 0.01, 0.0])
+    core = TRRTStar(wedge_motion_valid, wedge_valid, 2, WEDGE_SETTINGS, steer=wedge_steer)
+    result = core.plan(np.zeros(3), goal)
+    assert result.found and result.iterations == 1
+    assert result.stats["steered_arrived"] == 1
+    inside = [core.in_goal(q, goal) for q in result.tree.q[: result.tree.size]]
+    assert inside[-1] and not any(inside[:-1])
+    assert result.path[-1] == result.tree.size - 1
+
+
 def test_a_steered_extension_stops_when_the_time_budget_ends():
     """A clock that advances 10 ms per mechanics call and a 0.1 s budget: after the budget
     ends, at most the rest of one unit step (straight check, steer, re-check) runs,

@@ -242,11 +242,15 @@ class NearestNeighbors:
             keep = i < self.indexed
             dist, idx = d[keep], i[keep].astype(np.int64)
         if self.size > self.indexed:
-            d = np.linalg.norm(self.points[self.indexed : self.size] - x, axis=1)
-            i = np.flatnonzero(d <= radius)
+            # Squared distances: the same order, without the square roots.
+            gap = self.points[self.indexed : self.size] - x
+            d2 = (gap * gap).sum(axis=1)
+            i = np.flatnonzero(d2 <= radius * radius)
             if len(i) > count:
-                i = i[np.argpartition(d[i], count - 1)[:count]]
-            dist = np.concatenate([dist, d[i]])
+                i = i[np.argpartition(d2[i], count - 1)[:count]]
+            if self.kd is None:
+                return self.indexed + i[np.argsort(d2[i], kind="stable")]
+            dist = np.concatenate([dist, np.sqrt(d2[i])])
             idx = np.concatenate([idx, self.indexed + i])
         return idx[np.argsort(dist, kind="stable")[:count]]
 
@@ -320,6 +324,7 @@ class TRRTStar:
         self.rest_valid = rest_valid
         self.steer = steer
         self.labels = labels
+        self._label_index = np.arange(labels)
         self.s = settings
         self.scale = np.array([1.0, 1.0, settings.rho])
         self.rng = np.random.default_rng(settings.seed)
@@ -333,7 +338,8 @@ class TRRTStar:
     # ------------------------------------------------------------- metric and costs
 
     def distance(self, a: Array, b: Array) -> Array:
-        return np.linalg.norm((b - a) * self.scale, axis=-1)
+        d = (b - a) * self.scale
+        return np.sqrt((d * d).sum(axis=-1))
 
     def _in_goal_region(self, goal: Array) -> Array:
         """A uniform random configuration within the goal tolerances (3,)."""
@@ -362,13 +368,29 @@ class TRRTStar:
         Returns (cost (..., P), parent label (..., P), switches (..., P))."""
         # The cheapest label m to switch over from; every label either keeps its own cost
         # or takes m's plus a switch-over, whichever is less (its own on a tie).
-        m = np.argmin(cost, axis=-1)[..., None]
-        switched = np.take_along_axis(cost, m, axis=-1)
-        switched = switched + np.where(np.asarray(rest)[..., None], self.s.switch_cost, np.inf)
+        # (Plain indexing rather than take_along_axis: these arrays are tiny and the
+        # generic helper costs more than the arithmetic.)
+        if cost.ndim == 1:  # one node, the common case
+            m1 = int(cost.argmin())
+            switched1 = cost[m1] + (self.s.switch_cost if rest else math.inf)
+            keep = cost <= switched1
+            return (
+                np.where(keep, cost, switched1),
+                np.where(keep, self._label_index, m1),
+                np.where(keep, switches, switches[m1] + 1),
+            )
+        flat_cost = cost.reshape(-1, self.labels)
+        rows = np.arange(len(flat_cost))
+        m = flat_cost.argmin(axis=1)
+        shape = (*cost.shape[:-1], 1)
+        switched = flat_cost[rows, m].reshape(shape) + np.where(
+            np.asarray(rest)[..., None], self.s.switch_cost, np.inf
+        )
         keep = cost <= switched
         leave = np.where(keep, cost, switched)
-        from_label = np.where(keep, np.arange(self.labels), m)
-        sw = np.where(keep, switches, np.take_along_axis(switches, m, axis=-1) + 1)
+        from_label = np.where(keep, self._label_index, m.reshape(shape))
+        sw_m = switches.reshape(-1, self.labels)[rows, m].reshape(shape)
+        sw = np.where(keep, switches, sw_m + 1)
         return leave, from_label, sw
 
     # ------------------------------------------------------------- edges
@@ -609,21 +631,25 @@ class TRRTStar:
                 break
         return added
 
-    def _leaving(self, tree: Tree, parent: int, labels: Array) -> Array | None:
+    def _leaving(
+        self, tree: Tree, parent: int, labels: Array, leave: Array | None = None
+    ) -> Array | None:
         """Of ``labels`` (P,) those ``parent`` can be left with: where it is no rest_valid
-        configuration, only the one it was reached with (None if that leaves none)."""
-        leave = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[0]
+        configuration, only the one it was reached with (None if that leaves none).
+        ``leave``: the parent's :meth:`arrival` costs, if already at hand."""
+        if leave is None:
+            leave = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[0]
         labels = labels & np.isfinite(leave)
         if not labels.any():
             self.stats["no_switch_here"] += 1
             return None
         return labels
 
-    def _within_switch_limit(self, tree: Tree, parent: int, current: int) -> Array:
+    def _within_switch_limit(self, tree: Tree, parent: int, current: int, sw: Array) -> Array:
         """(P,) labels ``parent`` can be left with without the branch (pushing with
         ``current``, -1 for none yet) switching past ``max_switch_overs``, or switching
-        again if it already is past it."""
-        sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[2]
+        again if it already is past it. ``sw``: the switch-overs of the parent's
+        :meth:`arrival`."""
         limit = self.s.max_switch_overs
         if current >= 0:
             limit = max(limit, int(tree.switches[parent, current]))
@@ -663,7 +689,8 @@ class TRRTStar:
             dq = gap * (length / dist)
             # Straight and steered steps alike: another switch-over past the limit would
             # make no plan the search may stop at.
-            ok = allowed & self._within_switch_limit(tree, parent, current)
+            leave, _, sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])
+            ok = allowed & self._within_switch_limit(tree, parent, current, sw)
             labels = self.motion_valid(q, dq)[0] & ok
             if not labels.any():
                 preference = np.where(ok, 0.0, -np.inf)
@@ -692,7 +719,7 @@ class TRRTStar:
             if not self.state_valid(q_new[None])[0]:
                 self.stats["grasp_lost"] += 1
                 break
-            labels = self._leaving(tree, parent, labels)
+            labels = self._leaving(tree, parent, labels, leave)
             if labels is None:
                 break
             self.stats["steps_added"] += 1
@@ -702,6 +729,12 @@ class TRRTStar:
             if current < 0 or not labels[current]:
                 current = int(np.argmax(labels))
             if tree.size >= s.max_nodes:
+                break
+            if tree.rest[parent] and self.in_goal(q, run.goal):
+                # Arrived: a steered branch only creeps closer to its target from here
+                # (each step at most the remaining distance, at an angle to it), adding
+                # nodes and, as the direction turns, switch-overs.
+                self.stats["steered_arrived"] += 1
                 break
         return added
 
@@ -903,13 +936,18 @@ class TRRTStar:
         # optimEdge: per label, the cheapest feasible parent. Only near nodes that could
         # beat the chain's parent for some label are checked (the check is the cost).
         via_parent = np.where(labels, bound[0], np.inf)
+        rest = self._rest(q_new)
+        if rest:
+            # Where labels may change, leaving with a label costs at most a switch-over
+            # from the cheapest arrival: an arrival with it that costs more is never used.
+            via_parent = np.minimum(via_parent, via_parent.min() + s.switch_cost)
         worth = np.flatnonzero((bound[1:] < via_parent - 1e-12).any(axis=1))
         if len(worth):
             ends = np.repeat(q_new[None], len(worth), axis=0)
             ok[1 + worth] = self._edge_labels(tree.q[near[worth]], ends)
         total = np.where(ok, bound, np.inf)
         pick = np.argmin(total, axis=0)  # (P,)
-        i = tree.add(q_new, self._rest(q_new))
+        i = tree.add(q_new, rest)
         nn.add(q_new)
         for lab in np.flatnonzero(np.isfinite(total[pick, np.arange(self.labels)])):
             c = pick[lab]
@@ -932,13 +970,18 @@ class TRRTStar:
         leave, from_label, sw = self.arrival(tree.cost[i], tree.switches[i], tree.rest[i])
         length = self.distance(tree.q[i], tree.q[near])
         new = leave[None, :] + (s.keep_cost * length / s.step)[:, None]  # (C, P)
-        # Only edges that would lower some label's cost are checked.
-        worth = np.flatnonzero((new < tree.cost[near] - 1e-12).any(axis=1))
+        # Only edges that would lower some label's cost are checked. A label a near node
+        # was not reached with (no subtree hangs from it) is worth giving it only if that
+        # costs less than switching over to it there, where labels may change.
+        cost = tree.cost[near]
+        cheapest = cost.min(axis=1) + np.where(tree.rest[near], s.switch_cost, np.inf)
+        target = np.where(np.isfinite(cost), cost, cheapest[:, None])
+        worth = np.flatnonzero((new < target - 1e-12).any(axis=1))
         ok = np.zeros((len(near), self.labels), dtype=bool)
         if len(worth):
             starts = np.repeat(tree.q[i][None], len(worth), axis=0)
             ok[worth] = self._edge_labels(starts, tree.q[near[worth]])
-        better = ok & (new < tree.cost[near] - 1e-12)
+        better = ok & (new < target - 1e-12)
         for c, lab in zip(*np.nonzero(better), strict=True):
             n, lab = int(near[c]), int(lab)
             if tree.is_ancestor(n, lab, i, int(from_label[lab])):
