@@ -353,6 +353,10 @@ class TRRTStar:
         """``rest_valid`` for one configuration (3,) (True when none is given)."""
         return True if self.rest_valid is None else bool(self.rest_valid(q[None])[0])
 
+    def _rests(self, q: Array) -> Array:
+        """``rest_valid`` for configurations (B, 3) in one call (all True when none)."""
+        return np.ones(len(q), dtype=bool) if self.rest_valid is None else self.rest_valid(q)
+
     def in_goal(self, q: Array, goal: Array) -> bool:
         return (
             math.hypot(q[0] - goal[0], q[1] - goal[1]) <= self.s.goal_position_tolerance
@@ -599,6 +603,7 @@ class TRRTStar:
         goal_cost = self.distance(chain, run.goal) / run.goal_scale
         added: list[int] = []
         checked = 0  # steps [0, checked) have grasp and mechanics verdicts
+        rest = None  # rest_valid of the chunk's poses, asked when its first node is added
         for k in range(n_steps):
             if self.clock() >= run.deadline:
                 break
@@ -610,7 +615,7 @@ class TRRTStar:
                 upto = min(k + (2 if k == 0 else _CHUNK), n_steps)
                 valid = self.state_valid(chain[k + 1 : upto + 1])
                 feasible = self.motion_valid(chain[k:upto], np.diff(chain[k : upto + 1], axis=0))
-                base, checked = k, upto
+                base, checked, rest = k, upto, None
             j = k - base
             if not valid[j]:
                 self.stats["grasp_lost"] += 1
@@ -624,8 +629,10 @@ class TRRTStar:
             labels = self._leaving(tree, parent, labels)
             if labels is None:
                 break
+            if rest is None:
+                rest = self._rests(chain[base + 1 : checked + 1])
             self.stats["steps_added"] += 1
-            parent = self._connect(tree, run.nn, parent, chain[k + 1], labels)
+            parent = self._connect(tree, run.nn, parent, chain[k + 1], labels, bool(rest[j]))
             added.append(parent)
             if tree.size >= s.max_nodes:
                 break
@@ -678,7 +685,14 @@ class TRRTStar:
         current = tree.best_label(parent) if np.isfinite(cost_in).any() else -1
         if current >= 0 and (cost_in <= cost_in[current] + 1e-12).sum() > 1:
             current = -1
-        for _ in range(s.steer_max_steps):
+        # Straight steps are checked a few ahead per batch call, as in _extend: 1, then 2,
+        # 4, 8 while they keep passing; a steered step leaves the line, so 1 again. The
+        # line's grasp and rest verdicts are asked when a straight step is first taken.
+        points, feasible = np.zeros((1, 3)), np.zeros((0, self.labels), dtype=bool)
+        valid: Array | None = None
+        line_rest: Array | None = None
+        at, batch = 0, 1
+        for taken in range(s.steer_max_steps):
             if self.clock() >= run.deadline:
                 break
             gap = target - q
@@ -686,13 +700,22 @@ class TRRTStar:
             if dist < 1e-6 * s.step:
                 break
             length = min(s.step, dist)
-            dq = gap * (length / dist)
+            if at == len(feasible):
+                n = min(batch, math.ceil(dist / s.step - 1e-9), s.steer_max_steps - taken)
+                frac = np.minimum(np.arange(n + 1) * s.step / dist, 1.0)
+                points = q + frac[:, None] * gap
+                feasible = self.motion_valid(points[:-1], np.diff(points, axis=0))
+                at, batch, valid, line_rest = 0, min(2 * batch, _CHUNK), None, None
+            q_new, on_line = points[at + 1], at
             # Straight and steered steps alike: another switch-over past the limit would
             # make no plan the search may stop at.
             leave, _, sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])
             ok = allowed & self._within_switch_limit(tree, parent, current, sw)
-            labels = self.motion_valid(q, dq)[0] & ok
+            labels = feasible[at] & ok
+            at += 1
             if not labels.any():
+                # Off the line: the next straight step starts a new one.
+                feasible, at, batch, on_line = feasible[:0], 0, 1, -1
                 preference = np.where(ok, 0.0, -np.inf)
                 if current >= 0:
                     preference[current] += _KEEP_LABEL_BONUS
@@ -712,18 +735,29 @@ class TRRTStar:
                     self.stats["not_stable"] += 1
                     break
                 self.stats["steered"] += 1
-            q_new = q + dq
+                q_new = q + dq
             new_cost = float(self.distance(q_new, run.goal)) / run.goal_scale
             if not self._transition_test(new_cost - cost):
                 break
-            if not self.state_valid(q_new[None])[0]:
+            if on_line >= 0:
+                if valid is None:
+                    valid = self.state_valid(points[1:])
+                q_valid = bool(valid[on_line])
+            else:
+                q_valid = bool(self.state_valid(q_new[None])[0])
+            if not q_valid:
                 self.stats["grasp_lost"] += 1
                 break
             labels = self._leaving(tree, parent, labels, leave)
             if labels is None:
                 break
+            rest = None
+            if on_line >= 0:
+                if line_rest is None:
+                    line_rest = self._rests(points[1:])
+                rest = bool(line_rest[on_line])
             self.stats["steps_added"] += 1
-            parent = self._connect(tree, run.nn, parent, q_new, labels)
+            parent = self._connect(tree, run.nn, parent, q_new, labels, rest)
             added.append(parent)
             q, cost = q_new, new_cost
             if current < 0 or not labels[current]:
@@ -917,10 +951,17 @@ class TRRTStar:
         return q
 
     def _connect(
-        self, tree: Tree, nn: NearestNeighbors, parent: int, q_new: Array, labels: Array
+        self,
+        tree: Tree,
+        nn: NearestNeighbors,
+        parent: int,
+        q_new: Array,
+        labels: Array,
+        rest: bool | None = None,
     ) -> int:
         """optimEdge, add the node, rewire (RRT*), per label. ``labels`` (P,) are those
-        with which the step from ``parent`` is feasible. Returns the new node."""
+        with which the step from ``parent`` is feasible; ``rest``: ``rest_valid`` at
+        q_new, if already known. Returns the new node."""
         s = self.s
         near = nn.near(q_new, s.near_radius, s.near_count)
         # A zero-length edge is no push (and a static check is the most expensive one);
@@ -936,7 +977,8 @@ class TRRTStar:
         # optimEdge: per label, the cheapest feasible parent. Only near nodes that could
         # beat the chain's parent for some label are checked (the check is the cost).
         via_parent = np.where(labels, bound[0], np.inf)
-        rest = self._rest(q_new)
+        if rest is None:
+            rest = self._rest(q_new)
         if rest:
             # Where labels may change, leaving with a label costs at most a switch-over
             # from the cheapest arrival: an arrival with it that costs more is never used.
