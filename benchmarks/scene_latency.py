@@ -12,7 +12,11 @@ median and 90th percentile of:
 - ``plan``: the planner's own time;
 - ``server``: the scene's edit-to-re-planned-scene time (``/scene/state``'s ``latency_s``,
   the 0.15 s debounce included);
-- ``page``: key press to the page showing the new plan (its stats name the new job).
+- ``page``: the key's ``keydown`` in the page to the page showing the new plan (its status
+  line names the new job), both read off the page's own clock. Timing from Playwright's
+  ``press`` call instead would add its actionability wait (the slider must hold still for
+  two animation frames), seen here at 0 to 2.9 s under software WebGL: the harness's
+  time, not the product's.
 
 Code trees run one after the other per scenario, so their figures are side by side on
 the same machine load. To compare against an older commit:
@@ -46,6 +50,19 @@ SLIDER = (
 )
 
 
+WATCH = """() => {
+  window.__keydown = null;
+  window.__shown = {};
+  document.addEventListener("keydown", () => { window.__keydown = performance.now(); }, true);
+  new MutationObserver(() => {
+    for (const m of document.body.innerText.matchAll(/finished[^\\n]*job (\\d+)\\b/g)) {
+      if (!(m[1] in window.__shown)) window.__shown[m[1]] = performance.now();
+    }
+  }).observe(document.body, { subtree: true, childList: true, characterData: true });
+}"""
+"""Page-side clocks: the last keydown, and when each job's 'finished' line first shows."""
+
+
 def measure(browser, name: str, code: Path, folder: Path, edits: int) -> list[dict]:
     db = folder / f"{name}-{time.monotonic_ns()}.db"
     srv = scene_process(db, name, env={"PYTHONPATH": str(code.resolve())})
@@ -60,6 +77,7 @@ def measure(browser, name: str, code: Path, folder: Path, edits: int) -> list[di
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(srv.url + "/scene/")
         page.wait_for_function("() => /finished/.test(document.body.innerText)", timeout=90000)
+        page.evaluate(WATCH)
         slider = page.locator(SLIDER).first
         rows = []
         for k in range(edits):
@@ -72,18 +90,10 @@ def measure(browser, name: str, code: Path, folder: Path, edits: int) -> list[di
                 if done or time.perf_counter() - t0 > 60:
                     break
                 time.sleep(0.01)
-            page.wait_for_function(
-                f"() => /finished[^\\n]*job {s['job']}\\b/.test(document.body.innerText)",
-                timeout=60000,
-                polling=20,
-            )
-            rows.append(
-                {
-                    "plan": s["planning_time_s"],
-                    "server": s["latency_s"],
-                    "page": time.perf_counter() - t0,
-                }
-            )
+            job = s["job"]
+            page.wait_for_function(f"() => {job} in window.__shown", timeout=60000, polling=20)
+            page_s = page.evaluate(f"() => (window.__shown[{job}] - window.__keydown) / 1e3")
+            rows.append({"plan": s["planning_time_s"], "server": s["latency_s"], "page": page_s})
             time.sleep(0.5)
         page.close()
         return rows
