@@ -180,6 +180,12 @@ class PusherAnswer(BaseModel):
     stable: bool
     margin: float
     wrench: list[float] | None
+    approach: float = Field(
+        description="How fast the pusher advances into the object at its most advancing "
+        "point, per unit of the step; where the grasp alone holds the object at rest a "
+        "push needs it positive (a pusher that only leaves or slides along a resting "
+        "object does not set it moving)."
+    )
 
 
 class FingerAnswer(BaseModel):

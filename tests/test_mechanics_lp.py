@@ -128,7 +128,8 @@ def random_motions(model, rng, count):
 def test_cone_test_matches_force_lp(name, margin):
     # The LP is written over point contacts: the paper's discretisation of the patch.
     scenario = load_scenario(name).with_changes(fingers={"model": "points"})
-    model = StablePushModel(scenario, margin=margin)
+    # The LP is the friction balance (eq. 8 and 9) alone, without the approach condition.
+    model = StablePushModel(scenario, margin=margin, must_push=False)
     rng = np.random.default_rng(7)
     decided = stable_count = sticking_count = 0
     for q, dq in random_motions(model, rng, 40):

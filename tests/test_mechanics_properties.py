@@ -143,7 +143,9 @@ def test_more_pusher_friction_never_destabilises(data, doc, raise_by):
 @given(data=st.data(), doc=scenarios(), margin=st.floats(0.05, 0.9))
 def test_robust_cones_are_stricter(data, doc, margin):
     scenario = parse_scenario(doc)
-    plain, robust = StablePushModel(scenario), StablePushModel(scenario, margin=margin)
+    # The friction verdicts (eq. 8 and 9): the margin measures friction, not the approach.
+    plain = StablePushModel(scenario, must_push=False)
+    robust = StablePushModel(scenario, margin=margin, must_push=False)
     q, dq = data.draw(motions(scenario))
     ok, ok_robust = plain.feasible_pushers(q, dq)[0], robust.feasible_pushers(q, dq)[0]
     assert not np.any(ok_robust & ~ok)

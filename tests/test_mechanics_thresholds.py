@@ -254,9 +254,17 @@ def pivot_needed_by_hand(scenario) -> tuple[float, float]:
 
 
 def test_pivot_about_finger_centre_is_stable_thanks_to_sticking_centre():
+    """The paper's check (eq. 8 and 9, ``must_push=False``) finds the pivot stable only
+    thanks to the sticking centre point. The point pusher at (0, -b), turning about the
+    centre (0, 0), moves along the bottom face ((-w b, 0): no speed along its normal) while
+    the grasp alone holds the object at rest, so it does not push: the default check
+    rejects it (approach 0)."""
     scenario = pivot_box()
-    model = StablePushModel(scenario)
     q, dq = np.zeros(3), np.array([0.0, 0.0, OMEGA])
+    default = StablePushModel(scenario).check(q, dq)
+    assert default.hold.holds and default.pushers[0].approach == pytest.approx(0.0, abs=1e-12)
+    assert not default.stable
+    model = StablePushModel(scenario, must_push=False)
     check = model.check(q, dq)
     # Only the centre point sticks.
     assert check.sticking.tolist() == [True] + [False] * 6
@@ -276,7 +284,7 @@ def test_pivot_about_finger_centre_is_stable_thanks_to_sticking_centre():
 @pytest.mark.parametrize("factor, stable", [(1.001, True), (0.999, False)])
 def test_pivot_friction_threshold(factor, stable):
     _, needed = pivot_needed_by_hand(pivot_box())
-    model = StablePushModel(pivot_box(needed * factor))
+    model = StablePushModel(pivot_box(needed * factor), must_push=False)  # the paper's check
     v = model.check(np.zeros(3), np.array([0.0, 0.0, OMEGA])).pushers[0]
     assert v.stable is stable
     assert bool(model.feasible_pushers(np.zeros(3), np.array([0.0, 0.0, OMEGA]))[0, 0]) is stable

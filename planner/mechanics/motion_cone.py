@@ -43,6 +43,15 @@ the discrete limit surface the ellipsoid rounds off). Sticking is therefore not 
 the cone: the cone is a proposal, the stable-push check (sticking included) is the
 verdict. :func:`steer` returns only motions the check accepts.
 
+**A push must push** (:meth:`StablePushModel.approach`): the pusher, moving with the
+object, must advance into it at one of its points, an end of a segment. That speed is
+linear in u, ``c_e . u`` per end e, so each end's condition is a half-space of u and a
+hemisphere ``g_e . y >= 0`` of the chart (``g_e = (L T)^-T c_e``: u is ``(L T)^-1 y`` up to
+a positive factor); a segment's set is its friction set cut by the union of its two ends'
+hemispheres (a point pusher's, by its one). The union is not convex, so it is no face: it
+is tested as the largest of the ends' slacks, and the hemispheres' great circles are
+boundary candidates like the faces' circles.
+
 Cached: the pushers' face normals (per scenario); per pose, the chart and the faces
 (``PoseCone``), built once per call of :meth:`MotionCones.at`.
 """
@@ -175,6 +184,22 @@ class PoseCone:
     """(k, 3) fixed chart points, the deepest of which is a pusher's interior point."""
     starts: Array
     """(P,) index of each pusher's first face (faces are stored pusher after pusher)."""
+    approach: Array
+    """(E, 3) per pusher end e, ``c_e``: the speed ``c_e . u`` at which that end advances
+    into the object for the unit metric motion u (:meth:`StablePushModel.approach`)."""
+    approach_chart: Array
+    """(E, 3) ``g_e`` scaled to ``mu N``: the end's hemisphere ``g_e . y >= 0`` in the
+    chart, its slack in N like the faces'."""
+    approach_offset: float
+    """The hemispheres' shrink (N): the slack they must exceed."""
+    end_starts: Array
+    """(P,) index of each pusher's first end (ends are stored pusher after pusher)."""
+    plane_pairs: tuple[Array, Array]
+    """Index pairs of the same pusher's planes (faces, then the ends' hemispheres' planes,
+    :meth:`_planes`) where their circles may cross."""
+    must_push: bool = True
+    """Does the grasp alone hold the object at rest here? Only then must a push push (the
+    hemispheres apply)."""
 
     def chart(self, u: Array) -> Array:
         """(..., 3) chart points y of metric motions u (..., 3)."""
@@ -190,13 +215,24 @@ class PoseCone:
         return self.chart(u) @ self.wrench_map.T - self.gravity + u @ self.inertia.T
 
     def depth(self, u: Array) -> Array:
-        """(..., P) signed depth -max_j n_j . R(u) of motions u (..., 3) in each pusher's
-        cone, N (positive inside); the exact ellipsoidal-patch answer."""
+        """(..., P) signed depth of motions u (..., 3) in each pusher's set, N (positive
+        inside): the smaller of -max_j n_j . R(u) (in the cone, the exact
+        ellipsoidal-patch answer) and ``mu N`` times the largest speed at which one of
+        its ends advances into the object per unit motion (the push pushes)."""
         side = self.required(u) @ self.normals.T  # (..., F)
         out = np.full((*np.shape(side)[:-1], self.labels), -np.inf)
         for p in range(self.labels):
             out[..., p] = -side[..., self.owner == p].max(axis=-1)
-        return out
+        if not self.must_push:
+            return out
+        advance = _unit(np.asarray(u, dtype=float)) @ self.approach.T  # (..., E)
+        pushes = np.maximum.reduceat(advance, self.end_starts, axis=-1)
+        return np.minimum(out, self.wrench_scale * pushes)
+
+    @property
+    def wrench_scale(self) -> float:
+        """mu N of the patch (the norm of the hemispheres' scaled normals), N."""
+        return float(np.linalg.norm(self.approach_chart[0])) if len(self.approach_chart) else 1.0
 
     def contains(self, u: Array) -> Array:
         """(..., P) bool: is motion u inside each pusher's motion cone?"""
@@ -222,9 +258,24 @@ class PoseCone:
         return Candidates(u, ok, deep, circles)
 
     def _worst(self, y: Array) -> Array:
-        """(C, P) each pusher's smallest slack at chart points y (C, 3). Faces are stored
-        pusher after pusher, so that is one reduceat."""
-        return np.minimum.reduceat(self.slack(y), self.starts, axis=1)
+        """(C, P) each pusher's smallest slack at chart points y (C, 3): of its faces, and
+        the largest of its ends' hemispheres' (the union). Faces and ends are stored
+        pusher after pusher, so each is one reduceat."""
+        friction = np.minimum.reduceat(self.slack(y), self.starts, axis=1)
+        if not self.must_push:
+            return friction
+        ends = y @ self.approach_chart.T - self.approach_offset
+        return np.minimum(friction, np.maximum.reduceat(ends, self.end_starts, axis=1))
+
+    def _planes(self) -> tuple[Array, Array]:
+        """Every plane ``a . y = b`` whose circle bounds a set: the faces, then the ends'
+        hemispheres (``g_e . y >= offset`` written as ``-g_e . y <= -offset``) where they
+        apply."""
+        if not self.must_push:
+            return self.faces, self.offsets
+        a = np.concatenate([self.faces, -self.approach_chart])
+        b = np.concatenate([self.offsets, np.full(len(self.approach_chart), -self.approach_offset)])
+        return a, b
 
     def closest(self, d: Array, boundary: Candidates | None = None) -> tuple[Array, Array, Array]:
         """Per pusher, the motion of its polyhedral set closest (in angle, in the metric)
@@ -268,12 +319,13 @@ class PoseCone:
         return out
 
     def _circles(self) -> Circles:
-        """Every face's circle {|y| = 1, a.y = b} (faces whose plane misses the sphere
-        skip)."""
-        a_norm = np.linalg.norm(self.faces, axis=1)
-        c = self.offsets / np.maximum(a_norm, 1e-300)  # signed distance of the plane
+        """Every plane's circle {|y| = 1, a.y = b} (:meth:`_planes`; planes that miss the
+        sphere skip)."""
+        planes, offsets = self._planes()
+        a_norm = np.linalg.norm(planes, axis=1)
+        c = offsets / np.maximum(a_norm, 1e-300)  # signed distance of the plane
         hit = np.flatnonzero(np.abs(c) < 1.0)
-        n = self.faces[hit] / a_norm[hit, None]
+        n = planes[hit] / a_norm[hit, None]
         c = c[hit]
         # An orthonormal basis (e1, e2) of each plane's direction space.
         helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
@@ -283,10 +335,11 @@ class PoseCone:
         return Circles(c[:, None] * n, r * e1, r * e2, hit)
 
     def _vertices(self) -> Array:
-        """(V, 3) points where two faces' circles of one pusher cross on the sphere."""
-        i, j = self.pairs
-        a, b = self.faces[i], self.faces[j]
-        ca, cb = self.offsets[i], self.offsets[j]
+        """(V, 3) points where two planes' circles of one pusher cross on the sphere."""
+        planes, offsets = self._planes()
+        i, j = self.plane_pairs if self.must_push else self.pairs
+        a, b = planes[i], planes[j]
+        ca, cb = offsets[i], offsets[j]
         line = _cross(a, b)
         ll = np.maximum((line * line).sum(axis=1), 1e-300)
         # The point of both planes nearest the origin, then along the line to |y| = 1
@@ -326,6 +379,14 @@ class MotionCones:
         self.pairs = (i[same], j[same])
         self.probes = sphere_points(96)
         self.starts = np.searchsorted(self.owner, np.arange(self.labels))
+        # The ends' hemispheres (a push must push): rows (n_x, n_z, n_x p_z - n_z p_x).
+        self.end_rows = model.approach_rows
+        self.end_owner = model.end_owner
+        self.end_starts = np.searchsorted(self.end_owner, np.arange(self.labels))
+        planes = np.concatenate([self.owner, self.end_owner])
+        i, j = np.triu_indices(len(planes), k=1)
+        same = planes[i] == planes[j]
+        self.plane_pairs = (i[same], j[same])
         self._cached: tuple[Array, PoseCone, Candidates] | None = None
 
     def at(self, q: Array) -> PoseCone:
@@ -355,10 +416,16 @@ class MotionCones:
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1 / rho]])
         inertia = k * rot @ mass @ vcom
         faces = self.normals @ wrench_map
+        to_chart = lsq @ t_map
+        from_chart = np.linalg.inv(to_chart)
+        # Each end's advance per unit metric motion: (R n) . v + w (n x p), w = u_theta / rho.
+        n_x, n_z, lever = self.end_rows.T
+        approach = np.stack([c * n_x + s * n_z, -s * n_x + c * n_z, lever / rho], axis=1)
+        chart = _unit(approach @ from_chart) * self.patch.force
         return PoseCone(
             q=np.asarray(q, dtype=float),
-            to_chart=lsq @ t_map,
-            from_chart=np.linalg.inv(lsq @ t_map),
+            to_chart=to_chart,
+            from_chart=from_chart,
             faces=faces,
             offsets=self.normals @ gravity - self.shrink * np.linalg.norm(faces, axis=1),
             owner=self.owner,
@@ -370,6 +437,13 @@ class MotionCones:
             pairs=self.pairs,
             probes=self.probes,
             starts=self.starts,
+            approach=approach,
+            approach_chart=chart,
+            approach_offset=self.shrink * self.patch.force,
+            end_starts=self.end_starts,
+            plane_pairs=self.plane_pairs,
+            must_push=m.must_push
+            and bool(m.hold_margins(np.asarray(q, dtype=float)[None])[0] >= 0.0),
         )
 
     def steer(

@@ -55,6 +55,14 @@ _MAX_FRICTION = 10.0
 # Batches of at most this many motions on the continuous patch are checked one by one
 # (measured: 6 us a motion against 65 us a batch call).
 _ONE_BY_ONE = 8
+# A push must push: moving with the planned motion, the pusher must advance into the
+# object (along its inward normal) by at least this fraction of the step (metric) at one
+# of its points at least, or a resting object held by the grasp is also a solution of the
+# contact problem, and the one a push that starts from rest (unloaded pusher) produces
+# (see :meth:`StablePushModel.approach`). Any positive speed excludes the resting
+# solution; the 1e-9 is numerical: a motion exactly along the pusher's face (a point
+# pusher under a pivot) is no push in whatever frame the profile is written.
+MIN_APPROACH = 1e-9
 
 
 @dataclass(frozen=True)
@@ -65,7 +73,13 @@ class PusherVerdict:
     """Friction fraction to spare: 1 - mu_needed/mu when stable (0 at the boundary, 1 if no
     friction is needed); -(1 - mu/mu_needed) when not (-1 if no friction would do)."""
     wrench: tuple[float, float, float] | None
-    """A pusher wrench that balances the push (None when not stable)."""
+    """A pusher wrench in its friction cone that balances the push (None when none)."""
+    approach: float = 1.0
+    """How fast the pusher, moving with the object, advances into it along its inward
+    normal at its most advancing point, per unit of the step (metric): where the grasp
+    alone holds the object at rest, a push needs more than ``MIN_APPROACH`` (a pusher that
+    only slides along or leaves a resting object does not set it moving, whatever its
+    friction); 1 for a zero motion."""
 
 
 @dataclass(frozen=True)
@@ -95,6 +109,7 @@ class PushCheck:
                     "stable": v.stable,
                     "margin": v.margin,
                     "wrench": list(v.wrench) if v.wrench is not None else None,
+                    "approach": v.approach,
                 }
                 for v in self.pushers
             ],
@@ -128,8 +143,11 @@ class StablePushModel:
     """Everything the check needs that does not change while pushers stick, built once per
     scenario: the finger points, and each pusher's generalized friction cone."""
 
-    def __init__(self, scenario: Scenario, margin: float = 0.0):
+    def __init__(self, scenario: Scenario, margin: float = 0.0, must_push: bool = True):
         spec = scenario.spec
+        self.must_push = must_push
+        """Demand that a push pushes where the grasp could hold the object at rest
+        (:meth:`approach`); False gives the paper's check (eq. 8 and 9) alone."""
         self.scenario = scenario
         self.rho = scenario.rho
         self.h = spec.time_step
@@ -143,6 +161,7 @@ class StablePushModel:
             pusher_contacts(p, scenario.profile) for p in spec.pushers
         ]
         self.names = [p.name for p in self.pushers]
+        self._prepare_approach()
         self.polygon = friction_polygon(spec.facets)
         self.patch_center = np.asarray(spec.fingers.center, dtype=float)
         self.patch_model = spec.fingers.model
@@ -168,6 +187,77 @@ class StablePushModel:
         )
         self._stack(self.robust_cones)
         self._prepare_single()
+
+    def _prepare_approach(self) -> None:
+        """Per pusher its end points (a segment's two, a point pusher's one): the speed at
+        which a point p (object frame) of the object advances along the inward normal n
+        (object frame) for a twist (v, w) of the object about its origin (v in the
+        gripper frame) is n . R(theta)^T v + w (n_x p_z - n_z p_x), linear along the
+        pusher, so its largest value is at an end. Rows ``(n_x, n_z, n_x p_z - n_z p_x)``
+        (E, 3), pusher after pusher."""
+        rows, owner = [], []
+        for i, p in enumerate(self.pushers):
+            ends = p.points[[0, -1]] if len(p.points) > 1 else p.points
+            n = p.normals[0]
+            for e in ends:
+                rows.append((n[0], n[1], n[0] * e[1] - n[1] * e[0]))
+                owner.append(i)
+        self.approach_rows = np.asarray(rows, dtype=float)
+        self.end_owner = np.asarray(owner, dtype=int)
+        self._end_start = np.searchsorted(self.end_owner, np.arange(len(self.pushers)))
+        self._approach_one = list(zip(map(tuple, self.approach_rows.tolist()), owner, strict=True))
+
+    def approach(self, q: Array, dq: Array) -> Array:
+        """(B, P) for poses q (B, 3) and motions dq (B, 3): the largest speed, per unit
+        of the step (metric, ``|(dx, dz, rho dtheta)|``), at which each pusher, moving
+        with the object, advances into it along its inward normal (at an end of a
+        segment; 1 for a zero motion).
+
+        Why a push needs this to be positive: at its start the object rests in the grasp
+        and the pusher carries no load. If no point of the pusher advances into the
+        object (each moves away from it or slides along it), the object staying at rest,
+        held by the grasp, with the pusher leaving it, satisfies every contact condition,
+        and it is what happens: nothing presses the pusher on, so its friction has no
+        normal force to work with, however well the wrench of the motion would sit in its
+        cone once it were loaded. (MuJoCo shows it: a T-shape plan's first push, a turn
+        that carried the bottom pusher along the web and off it, left the object where it
+        was while the pusher slid 0.4 mm, with 16% friction to spare in the model.)
+        Where the grasp alone cannot hold the object, resting is no solution and the
+        condition does not apply: lowering an object too heavy for the grip onto the
+        bottom pusher is a push (:meth:`feasible_pushers`)."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        dq = np.atleast_2d(np.asarray(dq, dtype=float))
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        vx = c * dq[:, 0] - s * dq[:, 1]  # R(theta)^T v: the origin's motion, object frame
+        vz = s * dq[:, 0] + c * dq[:, 1]
+        speed = np.stack([vx, vz, dq[:, 2]], axis=1) @ self.approach_rows.T  # (B, E)
+        most = np.maximum.reduceat(speed, self._end_start, axis=1)
+        size = np.sqrt(dq[:, 0] ** 2 + dq[:, 1] ** 2 + (self.rho * dq[:, 2]) ** 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = most / size[:, None]
+        return np.where(size[:, None] > 0.0, out, 1.0)
+
+    def _pushes(self, q: Array, dq: Array) -> Array:
+        """(B, P) does each pusher push (:meth:`approach` above ``MIN_APPROACH``)? One
+        motion on Python floats (the planner's hot path, see :meth:`_feasible_one`)."""
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        if q.size != 3 or dq.size != 3:
+            return self.approach(q, dq) > MIN_APPROACH
+        theta = float(q.reshape(3)[2])
+        dx, dz, dt = dq.reshape(3).tolist()
+        size = math.sqrt(dx * dx + dz * dz + (self.rho * dt) ** 2)
+        out = np.zeros((1, len(self.pushers)), dtype=bool)
+        if size == 0.0:
+            out[:] = True
+            return out
+        c, s = math.cos(theta), math.sin(theta)
+        vx, vz = c * dx - s * dz, s * dx + c * dz
+        least = MIN_APPROACH * size
+        for (nx, nz, lever), i in self._approach_one:
+            if nx * vx + nz * vz + lever * dt > least:
+                out[0, i] = True
+        return out
 
     def cone(self, pusher: PusherContacts, friction: float) -> WrenchCone:
         return generalized_friction_cone(point_cone_rays(pusher, self.com, self.rho, friction))
@@ -299,7 +389,22 @@ class StablePushModel:
 
     def feasible_pushers(self, q: Array, dq: Array) -> Array:
         """(B, P) flags: is the motion dq from q a stable push with pusher p (using the
-        robust cones when a margin is set)? Accepts a single (3,) pair or a batch."""
+        robust cones when a margin is set), one that the pusher pushes where the grasp
+        alone could hold the object at rest (:meth:`approach`)? Accepts a single (3,)
+        pair or a batch."""
+        ok = self._friction_feasible(q, dq)
+        if not self.must_push:
+            return ok
+        idle = ok & ~self._pushes(q, dq)
+        if idle.any():
+            # Only where the grasp alone holds the object at rest is resting a solution.
+            rows = idle.any(axis=1)
+            held = self.hold_margins(np.atleast_2d(np.asarray(q, dtype=float))[rows]) >= 0.0
+            ok[rows] &= ~(idle[rows] & held[:, None])
+        return ok
+
+    def _friction_feasible(self, q: Array, dq: Array) -> Array:
+        """(B, P) :meth:`feasible_pushers` without the approach condition."""
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         if q.size == 3 and dq.size == 3 and (not self.continuous or dq.any()):
@@ -447,6 +552,8 @@ class StablePushModel:
         required = -mw.wrench[0]
         sticking = mw.sticking[0]
         verts = self._sticking_vertices(mw, 0)
+        approach = self.approach(q, dq)[0]
+        must_push = self.must_push and self.grasp_hold(np.asarray(q, dtype=float)).holds
         verdicts = []
         for i, pusher in enumerate(self.pushers):
             if sticking.any():
@@ -461,7 +568,16 @@ class StablePushModel:
                 else None
             )
             margin = self._friction_margin(required, verts, pusher)
-            verdicts.append(PusherVerdict(pusher.name, stable, margin, wrench))
+            pushes = bool(approach[i] > MIN_APPROACH) or not must_push
+            verdicts.append(
+                PusherVerdict(
+                    pusher.name,
+                    stable and pushes,
+                    margin,
+                    wrench,
+                    float(approach[i]),
+                )
+            )
         w = mw.wrench[0]
         return PushCheck(
             stable=any(v.stable for v in verdicts),
@@ -563,6 +679,7 @@ def check_push(scenario: Scenario, q, dq) -> PushCheck:
 
 
 __all__ = [
+    "MIN_APPROACH",
     "PushCheck",
     "PusherVerdict",
     "StablePushModel",
