@@ -593,3 +593,24 @@ def test_replay_settings_refuse_nonsense(tmp_path, capsys, side_push):
     assert "--drift-tolerance" in capsys.readouterr().err
     assert main(["verify", str(path), "--gap", "-1"]) == 2
     assert "gap" in capsys.readouterr().err
+
+
+def test_slip_is_counted_from_the_first_touch():
+    """Open loop, a pusher starts at the planned pose: where the object rests 0.3 mm off
+    it, the pusher closes the gap moving 12 deg off the face's normal and lands
+    0.3 tan(12 deg) = 0.064 mm along the face (more than the 0.05 mm slip tolerance) with
+    no load. That is where it lands, not slip; once pressing it sticks."""
+    square = previous_builtin(SQUARE)
+    first = straight_plan(square, "left", (0.004, 0.0, 0.0), 4)
+    phi = math.radians(-12.0)
+    start = np.array([0.004 - 0.3e-3 / math.cos(phi), 0.0, 0.0])
+    end = start + 4e-3 * np.array([math.cos(phi), math.sin(phi), 0.0])
+    second = straight_plan(
+        square.with_changes(start=[float(v) for v in start]), "left", end, 4
+    ).pushes[0]
+    plan = first.model_copy(update={"pushes": [first.pushes[0], second]})
+    r = replay_plan(plan, NO_RELEASE)
+    landed = r.pushes[1]
+    assert landed.landing_m == pytest.approx(0.3e-3 * math.tan(-phi), rel=0.2)
+    assert landed.max_slip_m < 1e-5
+    assert r.passed, r.reason

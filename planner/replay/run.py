@@ -115,7 +115,8 @@ class PushReport:
     max_error: dict[str, float]
     """Largest pose error against the plan during the push."""
     max_slip_m: float
-    """Largest tangential slip of any pusher point on the object since the push began."""
+    """Largest tangential slip of any pusher point on the object since the pusher first
+    pressed on it in this push (it then carries load; see ``landing_m``)."""
     min_margin: float | None
     """Smallest friction fraction the plan's steps spare with this pusher (mechanics)."""
     mean_wrench: tuple[float, float, float]
@@ -125,6 +126,11 @@ class PushReport:
     grasp_kept: bool
     passed: bool
     reason: str = ""
+    landing_m: float = 0.0
+    """How far the pusher's points moved along the object's face before the pusher first
+    pressed on it (open loop, the pusher starts at the planned pose: where the object
+    rests a little off the plan, it closes the gap while moving along the face). Not slip:
+    no load, no friction; its effect on the object is the pose error."""
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -493,7 +499,11 @@ def _replay_push(
     n_total = n_move + round(cfg.dwell / dt)
     q_act = rm.object_pose(data)
     rm.place(data, i, *profile.at(0.0))
-    ref = _pusher_offsets(rm, data, i, q_act) @ rm.pushers[i].tangent
+    start = _pusher_offsets(rm, data, i, q_act) @ rm.pushers[i].tangent
+    # Slip is measured from the first sample where the pusher presses on the object.
+    touch = 1e-3 * scenario.mass * scenario.spec.gravity
+    ref: Array | None = None
+    landing = 0.0
     max_slip = 0.0
     max_err = {"position_m": 0.0, "angle_rad": 0.0}
     grasp_kept = True
@@ -512,10 +522,14 @@ def _replay_push(
         for key in max_err:
             max_err[key] = max(max_err[key], err[key])
         tang = _pusher_offsets(rm, data, i, q_act) @ rm.pushers[i].tangent
-        max_slip = max(max_slip, float(np.abs(tang - ref).max()))
+        w, fn, ft = _pusher_wrench(rm, data, i, q_act)
+        if ref is None and fn > touch:
+            ref = tang
+            landing = float(np.abs(tang - start).max())
+        if ref is not None:
+            max_slip = max(max_slip, float(np.abs(tang - ref).max()))
         if n % (10 * cfg.sample_every) == 0:
             grasp_kept &= scenario.grasp_maintained(q_act)
-        w, fn, ft = _pusher_wrench(rm, data, i, q_act)
         wrench_sum += w
         fn_sum += fn
         ft_sum += ft
@@ -526,6 +540,8 @@ def _replay_push(
     problems = []
     if diverged:
         problems.append("the simulation diverged")
+    if ref is None:
+        problems.append("the pusher never pressed on the object")
     if max_slip > cfg.slip_tolerance:
         problems.append(
             f"pusher slipped {max_slip * 1e3:.3f} mm (limit {cfg.slip_tolerance * 1e3:.3f})"
@@ -551,6 +567,7 @@ def _replay_push(
         grasp_kept=grasp_kept,
         passed=not problems,
         reason="; ".join(problems),
+        landing_m=landing,
     )
 
 

@@ -63,7 +63,8 @@ def format_report(report) -> str:
             f"  push {p.index + 1}: {p.pusher:>14s} {p.steps:3d} steps  "
             f"end error {e['position_m'] * 1e3:6.3f} mm {math.degrees(e['angle_rad']):6.3f} deg  "
             f"(max {x['position_m'] * 1e3:.3f} mm {math.degrees(x['angle_rad']):.3f} deg)  "
-            f"pusher slip {p.max_slip_m * 1e3:6.3f} mm  friction margin {margin}  "
+            f"pusher slip {p.max_slip_m * 1e3:6.3f} mm (landed {p.landing_m * 1e3:.3f} mm along)  "
+            f"friction margin {margin}  "
             f"{'ok' if p.passed else 'FAIL: ' + p.reason}"
         )
     for h in [*report.gaps, *([report.release] if report.release else [])]:
