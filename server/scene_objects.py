@@ -9,6 +9,7 @@ Everything is in metres; only labels speak mm and degrees.
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +64,24 @@ def theta_of(quat) -> float:
     rx = 1 - 2 * (y * y + z * z)
     rz = 2 * (x * z - w * y)
     return math.atan2(-rz, rx)
+
+
+VIEWS_LEFT = 0.055
+"""m, world x: a goal's reason label ends left of this, clear of the C-space and wrench
+views on the right (scene_views: centred at x = 0.13 m, each at most 0.09 m across)."""
+REASON_LINE = 40
+"""Characters a line of a goal's reason label: wrapped, it stays a narrow block."""
+
+
+def reason_label(goal, profile: np.ndarray, text: str) -> tuple[np.ndarray, str]:
+    """Where a goal's reason label goes in the goal's frame (viser xyz), and its wrapped
+    text: its bottom-right corner 4 mm above the ghost's top, at most ``VIEWS_LEFT`` in
+    world x, so the text runs left and up, away from the views (anchor 'bottom-right')."""
+    q = np.asarray(goal, dtype=float)
+    top = float(geometry.to_gripper(q, profile)[:, 1].max()) + 4e-3
+    corner = np.array([[min(float(q[0]), VIEWS_LEFT), top]])
+    local = geometry.to_object(q, corner)
+    return xyz(local)[0], textwrap.fill(text, REASON_LINE, break_long_words=False)
 
 
 def xyz(p2: np.ndarray, y: float = 0.0) -> np.ndarray:
@@ -475,15 +494,20 @@ class PhysicalScene:
         if ghost is not None:
             ghost.color = color
             ghost.opacity = 0.25 if verdict is None else 0.45
-        if verdict is None:
+        if verdict is None or self.goal_controls is None:
             self.nodes.retire("/goal/reason")
         else:
+            c = self.goal_controls
+            goal = (float(c.position[0]), float(c.position[2]), theta_of(c.wxyz))
+            head = "goal refused: " if verdict == "refused" else "not reached: "
+            position, text = reason_label(goal, self._ghost[2], head + reason)
             self.nodes.add(
                 "label",
                 "/goal/reason",
-                ("goal refused: " if verdict == "refused" else "not reached: ") + reason,
-                position=(0.0, 0.0, 0.03),
+                text,
+                position=position,
                 font_screen_scale=0.9,
+                anchor="bottom-right",
             )
 
     def refused_goal(self, goal, reason: str | None) -> None:
@@ -500,12 +524,14 @@ class PhysicalScene:
             wxyz=wxyz(float(goal[2])),
         )
         self._add_ghost("/goal_refused", GOAL_REFUSED_COLOR, 0.45)
+        position, text = reason_label(goal, self._ghost[2], "goal refused: " + reason)
         self.nodes.add(
             "label",
             "/goal_refused/reason",
-            "goal refused: " + reason,
-            position=(0.0, 0.0, 0.03),
+            text,
+            position=position,
             font_screen_scale=0.9,
+            anchor="bottom-right",
         )
 
     def set_goal(self, goal) -> None:

@@ -361,7 +361,28 @@ def test_outcome_in_words_stale_and_the_goal_verdict(scene):
     red = scene.objects.nodes.get("/goal_refused/ghost")
     assert red is not None and tuple(red.color) == GOAL_REFUSED_COLOR
     assert np.allclose(scene.objects.nodes.get("/goal_refused").position, (0.06, 0.0, 0.0))
-    assert "off the object" in scene.objects.nodes.get("/goal_refused/reason").text
+    label = scene.objects.nodes.get("/goal_refused/reason")
+    assert "off the object" in label.text.replace("\n", " ")
+    # ... placed clear of the C-space and wrench views on the right: its text runs left and
+    # up from its bottom-right corner, which is left of both views (world x), and wrapped.
+    from planner.mechanics import geometry
+    from server.scene_nodes import _rotate
+
+    corner = geometry.to_gripper(
+        np.array([0.06, 0.0, 0.0]), np.asarray(label.position)[None, [0, 2]]
+    )
+    assert label.anchor == "bottom-right"
+    assert max(len(line) for line in label.text.splitlines()) <= 40
+    views_left = []
+    for view in (scene.tree, scene.wrench):
+        frame = view.frame
+        for name, h in view.nodes.handles.items():
+            if name in view.nodes.retired or not hasattr(h, "points"):
+                continue
+            pts = np.asarray(h.points, dtype=float).reshape(-1, 3)
+            world = np.array([_rotate(frame.wxyz, v) for v in pts]) + frame.position
+            views_left.append(world[:, 0].min())
+    assert len(views_left) >= 2 and corner[0, 0] < min(views_left) - 5e-3, (corner, views_left)
     assert "goal refused" in scene.gui.status.content
     assert "goal refused" in scene.gui.status_over.content
     # an accepted goal: the red ghost goes
