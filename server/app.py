@@ -539,16 +539,27 @@ def _api_router() -> APIRouter:
             200: {"content": {"text/html": {}}, "description": "One offline HTML file."},
             404: {"model": ErrorResponse, "description": "No such job."},
             409: {"model": ErrorResponse, "description": "No plan yet."},
+            503: {
+                "model": ErrorResponse,
+                "description": "Every replay slot is busy and its queue full (Retry-After).",
+            },
         },
         tags=["plans"],
     )
     async def get_plan_replay(job_id: _JOB_ID, request: Request) -> Response:
         """The plan's 3D playback as one self-contained HTML file that opens offline
-        (viser's scene serializer; the same file as ``prepush plan --html``)."""
-        from server.replay_html import replay_html
+        (viser's scene serializer; the same file as ``prepush plan --html``). Replays are
+        built a few at a time; when the queue for them is full the answer is a 503 with
+        ``Retry-After``."""
+        from server.replay_html import ReplayBusy, replay_html_async
 
         text = _stored_plan(request, job_id)
-        html = await asyncio.to_thread(replay_html, Plan.model_validate_json(text))
+        try:
+            html = await replay_html_async(Plan.model_validate_json(text))
+        except ReplayBusy as exc:
+            response = _error(503, "busy", [(None, str(exc))])
+            response.headers["Retry-After"] = str(exc.retry_after_s)
+            return response
         return HTMLResponse(html)
 
     @api.get(

@@ -6,14 +6,24 @@ build the plan's scene on a private, unadvertised viser server (loopback, epheme
 no client ever connects), record the start, one pose per step at ``steps_per_s``, and a
 pause on the last pose. The same function serves the scene's "Export replay" button,
 ``prepush plan ... --html FILE`` and ``GET /api/plans/{id}/replay.html``.
+
+Each build runs a private viser server for a moment: at most ``REPLAY_SLOTS`` at once in
+the process. The API's requests go through :func:`replay_html_async`, whose
+:class:`ReplayGate` lets at most ``REPLAY_QUEUE`` of them wait for a slot, on the event
+loop (holding no thread: the default executor's few threads also validate request bodies),
+for at most ``REPLAY_WAIT_S``; the rest are refused at once with :class:`ReplayBusy` (the
+route's 503 with Retry-After).
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import io
 import math
+import os
 import threading
+import weakref
 
 import numpy as np
 import viser
@@ -24,8 +34,89 @@ from planner.scenario import Scenario
 STEPS_PER_S = 10.0
 HOLD_S = 1.5
 """The replay rests this long on the start and on the last pose."""
-_ONE_AT_A_TIME = threading.Semaphore(2)
-"""Each export runs a private viser server for a moment: at most two at once."""
+
+
+def _env_count(name: str, default: int, least: int) -> int:
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return default
+    if not raw.isdigit() or int(raw) < least:
+        raise ValueError(f"{name} must be a whole number >= {least}, got {raw!r}")
+    return int(raw)
+
+
+REPLAY_SLOTS = _env_count("PREPUSH_REPLAY_SLOTS", 2, 1)
+"""Replays built at once in the process (each runs a private viser server)."""
+REPLAY_QUEUE = _env_count("PREPUSH_REPLAY_QUEUE", 4, 0)
+"""API requests that may wait for a slot; more are refused at once."""
+REPLAY_WAIT_S = 20.0
+"""s: the longest an API request waits for a slot before it is refused."""
+RETRY_AFTER_S = 2
+"""s: the Retry-After a refused request gets (a replay takes about a second to build)."""
+_BUILDING = threading.BoundedSemaphore(REPLAY_SLOTS)
+
+
+class ReplayBusy(RuntimeError):
+    """Every replay slot is taken and the queue for them is full (or the wait too long)."""
+
+    def __init__(self, reason: str, retry_after_s: int = RETRY_AFTER_S):
+        self.retry_after_s = retry_after_s
+        super().__init__(reason)
+
+
+class ReplayGate:
+    """The API's way to a replay build: ``slots`` builds at once, ``queue`` requests waiting
+    for one (on the event loop), each for at most ``wait_s``. One state per event loop."""
+
+    def __init__(self, slots: int, queue: int, wait_s: float):
+        self.slots, self.queue, self.wait_s = slots, queue, wait_s
+        self._loops: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    def _state(self) -> dict:
+        loop = asyncio.get_running_loop()
+        state = self._loops.get(loop)
+        if state is None:
+            state = {"free": asyncio.Semaphore(self.slots), "waiting": 0}
+            self._loops[loop] = state
+        return state
+
+    @contextlib.asynccontextmanager
+    async def slot(self):
+        """Hold one slot; raises :class:`ReplayBusy` when the queue is full or the wait
+        ends first."""
+        state = self._state()
+        free: asyncio.Semaphore = state["free"]
+        if not free.locked():
+            await free.acquire()  # a free slot: taken without yielding to another request
+        else:
+            if state["waiting"] >= self.queue:
+                raise ReplayBusy(
+                    f"the replay builder is busy ({self.slots} at once, {state['waiting']} "
+                    f"waiting, at most {self.queue}): try again shortly"
+                )
+            state["waiting"] += 1
+            try:
+                await asyncio.wait_for(free.acquire(), self.wait_s)
+            except TimeoutError:
+                raise ReplayBusy(
+                    f"no replay slot came free within {self.wait_s:g} s: try again shortly"
+                ) from None
+            finally:
+                state["waiting"] -= 1
+        try:
+            yield
+        finally:
+            free.release()
+
+
+API_GATE = ReplayGate(REPLAY_SLOTS, REPLAY_QUEUE, REPLAY_WAIT_S)
+
+
+async def replay_html_async(plan: Plan, gate: ReplayGate | None = None) -> str:
+    """:func:`replay_html` in a worker thread once ``gate`` (the API's) gives a slot;
+    raises :class:`ReplayBusy` when it does not."""
+    async with (gate or API_GATE).slot():
+        return await asyncio.to_thread(replay_html, plan)
 
 
 def replay_html(plan: Plan, steps_per_s: float = STEPS_PER_S) -> str:
@@ -33,7 +124,7 @@ def replay_html(plan: Plan, steps_per_s: float = STEPS_PER_S) -> str:
     from server.scene_objects import PhysicalScene, xyz
 
     scenario = Scenario(plan.scenario)
-    with _ONE_AT_A_TIME:
+    with _BUILDING:
         with contextlib.redirect_stdout(io.StringIO()):
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         try:

@@ -105,3 +105,91 @@ def test_api_serves_the_replay_of_a_stored_plan(api):
         404,
         422,
     )
+
+
+def test_replay_requests_wait_in_a_short_queue_then_are_refused():
+    """The API's replay gate (real builds): with its one slot taken, one request waits and
+    is built once the slot comes free; the next is refused at once, as is a wait that ends
+    before a slot comes free. No thread is held while waiting."""
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    from planner.planning import plan_regrasp
+    from planner.scenario import load_scenario
+    from server.replay_html import ReplayBusy, ReplayGate, replay_html_async
+
+    plan = plan_regrasp(load_scenario(QUICK), seed=1)
+    assert plan.found
+
+    async def queued() -> str:
+        gate = ReplayGate(slots=1, queue=1, wait_s=60.0)
+        async with gate.slot():  # a build in progress holds the only slot
+            waiting = asyncio.create_task(replay_html_async(plan, gate))
+            await asyncio.sleep(0)  # ... and one request waits for it
+            with pytest.raises(ReplayBusy, match=r"1 at once, 1 waiting, at most 1"):
+                await replay_html_async(plan, gate)
+            assert not waiting.done()
+        return await waiting
+
+    def run(main):  # a loop of its own (the browser tests' Playwright runs one here)
+        with ThreadPoolExecutor(1) as pool:
+            return pool.submit(asyncio.run, main()).result()
+
+    assert "__VISER_EMBED_DATA__" in run(queued)
+
+    async def timed_out() -> None:
+        gate = ReplayGate(slots=1, queue=4, wait_s=0.05)
+        async with gate.slot():
+            with pytest.raises(ReplayBusy, match=r"within 0\.05 s"):
+                await replay_html_async(plan, gate)
+
+    run(timed_out)
+
+
+@pytest.fixture
+def one_slot_server(tmp_path):
+    """An API server that builds one replay at a time and lets none wait."""
+    from conftest import serve_process
+
+    server = serve_process(
+        tmp_path / "jobs.db",
+        env={"PREPUSH_WORKERS": "1", "PREPUSH_REPLAY_SLOTS": "1", "PREPUSH_REPLAY_QUEUE": "0"},
+    )
+    yield server
+    server.stop()
+
+
+def test_api_refuses_replays_past_its_queue_with_retry_after(one_slot_server):
+    """Four replay requests at once on a server with one slot and no queue: one is built
+    (200), the others are refused with 503, Retry-After and the reason."""
+    import threading
+
+    import httpx
+
+    url = one_slot_server.url
+    with httpx.Client(base_url=url, timeout=60.0) as api:
+        job = api.post("/api/plans", json={"scenario": QUICK}).raise_for_status().json()
+        wait_for_job(api, job["id"])
+    go = threading.Barrier(4)
+    answers: list[httpx.Response] = []
+
+    def ask() -> None:
+        with httpx.Client(base_url=url, timeout=120.0) as client:
+            go.wait()
+            answers.append(client.get(f"/api/plans/{job['id']}/replay.html"))
+
+    threads = [threading.Thread(target=ask) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    codes = sorted(r.status_code for r in answers)
+    assert set(codes) == {200, 503}, codes
+    for r in answers:
+        if r.status_code == 503:
+            assert r.headers["retry-after"] == "2"
+            body = r.json()
+            assert body["error"] == "busy"
+            assert "the replay builder is busy (1 at once" in body["detail"][0]["reason"]
+        else:
+            assert "__VISER_EMBED_DATA__" in r.text
