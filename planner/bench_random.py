@@ -78,6 +78,8 @@ class RandomTrial:
     """Processor time of the planning (it stops at the first plan): on a shared machine
     the wall-clock times include waiting for a core, this does not."""
     replay: str | None = None
+    replay_reason: str | None = None
+    """Why the replay failed (or what makes it marginal); None without --verify."""
 
 
 def run_random_trial(
@@ -171,7 +173,9 @@ def run_random_bench(args: argparse.Namespace) -> int:
     steers = args.steer or [None]
     replay_summary = None
     if args.verify:
-        from planner.replay import replay_summary
+        from planner.replay import ReplaySettings, replay_summary
+
+        replay_settings = ReplaySettings(pads=getattr(args, "pads", "scenario"))
     rows: dict[tuple[str, str], list[RandomTrial]] = {}
     started = time.perf_counter()
     total = len(names) * args.random * len(steers)
@@ -185,7 +189,8 @@ def run_random_bench(args: argparse.Namespace) -> int:
                 show_progress(done, total, f"{name} goal {k} {steer or ''}")
                 trial, plan = run_random_trial(scenario, model, k, goal, steer, args.budget)
                 if replay_summary is not None and trial.planned:
-                    trial.replay = replay_summary(plan)["verdict"]
+                    summary = replay_summary(plan, replay_settings)
+                    trial.replay, trial.replay_reason = summary["verdict"], summary["reason"]
                 rows.setdefault((name, trial.steer), []).append(trial)
                 done += 1
     show_progress(total, total, "done")
