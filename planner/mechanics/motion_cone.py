@@ -494,8 +494,10 @@ class MotionCones:
         self, q: Array, d: Array, pref: Array, cone: PoseCone, boundary: Candidates
     ) -> tuple[int, Array] | None:
         near, deep, index = cone.closest(d, boundary)
-        near = cone.refine(d, boundary, near, index)
-        bound = np.where(np.isnan(near[:, 0]), -np.inf, np.nan_to_num(near) @ d) + pref
+        # Pushers the caller excludes (-inf) are not refined: they are never tried.
+        near = cone.refine(d, boundary, near, np.where(np.isfinite(pref), index, -1))
+        score = near @ d  # NaN where the set is empty
+        bound = np.where(np.isnan(score), -np.inf, score) + pref
         best: tuple[int, Array] | None = None
         best_score = -np.inf
         for p in np.argsort(-bound, kind="stable"):
