@@ -979,11 +979,15 @@ class TRRTStar:
         via_parent = np.where(labels, bound[0], np.inf)
         if rest is None:
             rest = self._rest(q_new)
-        if rest:
+        gain = bound[1:] < via_parent - 1e-12
+        if rest and labels.any():
             # Where labels may change, leaving with a label costs at most a switch-over
-            # from the cheapest arrival: an arrival with it that costs more is never used.
-            via_parent = np.minimum(via_parent, via_parent.min() + s.switch_cost)
-        worth = np.flatnonzero((bound[1:] < via_parent - 1e-12).any(axis=1))
+            # from the cheapest arrival (and one more switch-over than it): an arrival
+            # with the label that costs more and has no fewer switch-overs is never used
+            # (not to leave, nor to end a plan), so its edge is not checked.
+            m = int(np.argmin(via_parent))
+            gain &= (bound[1:] <= via_parent[m] + s.switch_cost + 1e-12) | (sw[1:] < sw[0, m] + 1)
+        worth = np.flatnonzero(gain.any(axis=1))
         if len(worth):
             ends = np.repeat(q_new[None], len(worth), axis=0)
             ok[1 + worth] = self._edge_labels(tree.q[near[worth]], ends)
@@ -1016,14 +1020,21 @@ class TRRTStar:
         # was not reached with (no subtree hangs from it) is worth giving it only if that
         # costs less than switching over to it there, where labels may change.
         cost = tree.cost[near]
-        cheapest = cost.min(axis=1) + np.where(tree.rest[near], s.switch_cost, np.inf)
-        target = np.where(np.isfinite(cost), cost, cheapest[:, None])
-        worth = np.flatnonzero((new < target - 1e-12).any(axis=1))
+        gain = new < cost - 1e-12
+        # A label a near node was not reached with (no subtree hangs from it) is worth
+        # giving it only if that costs no more, or has fewer switch-overs, than switching
+        # over to it from its cheapest arrival, where labels may change.
+        m = np.argmin(cost, axis=1)
+        rows = np.arange(len(near))
+        cheapest = cost[rows, m] + np.where(tree.rest[near], s.switch_cost, np.inf)
+        fewer = sw[None, :] < tree.switches[near[rows], m][:, None] + 1
+        gain &= np.isfinite(cost) | (new <= cheapest[:, None] + 1e-12) | fewer
+        worth = np.flatnonzero(gain.any(axis=1))
         ok = np.zeros((len(near), self.labels), dtype=bool)
         if len(worth):
             starts = np.repeat(tree.q[i][None], len(worth), axis=0)
             ok[worth] = self._edge_labels(starts, tree.q[near[worth]])
-        better = ok & (new < target - 1e-12)
+        better = ok & gain
         for c, lab in zip(*np.nonzero(better), strict=True):
             n, lab = int(near[c]), int(lab)
             if tree.is_ancestor(n, lab, i, int(from_label[lab])):
