@@ -75,7 +75,8 @@ VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "inde
 @functools.cache
 def scene_index() -> bytes:
     """Viser's prebuilt client page with ``web/scene_inputs.js`` inlined: the numeric
-    fields commit on Enter and when a box loses focus (see server/scene_fields.py)."""
+    fields commit on Enter and when a box loses focus (see server/scene_fields.py), and
+    a slider's number box sends one value then, or puts back the value in use."""
     page = VISER_INDEX.read_text(encoding="utf-8")
     script = (WEB_DIR / "scene_inputs.js").read_text(encoding="utf-8")
     head = page.find("</head>")

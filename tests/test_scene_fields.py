@@ -5,6 +5,11 @@ stayed in use and the server never heard of it. The scene's numeric fields are t
 the server parses: two pages are open, one types into *Mass (g)*; after Enter (or leaving
 the box) both pages show the mass in use, and the message names the field and the reason,
 while the server's scenario is unchanged; a valid mass re-plans and both boxes show it.
+
+A slider's own number box (viser's, beside the track) emptied itself on letters while the
+slider kept its value, and sent each keystroke that parsed ("0" of "0.7"). Its keystrokes
+are a draft now (web/scene_inputs.js): letters revert to the value in use with a note, and
+a valid number is sent once, on Enter, and shown on every page.
 """
 
 from __future__ import annotations
@@ -75,5 +80,46 @@ def test_typed_values_revert_or_replan_on_every_page(browser, fields_scene):
     for page in (editor, watcher):
         box_shows(page, LABEL, "190.5")
         page.get_by_text(re.compile("change refused")).wait_for(state="detached", timeout=20_000)
+    editor.close()
+    watcher.close()
+
+
+FRICTION = "Finger friction μ"
+
+
+def test_a_sliders_number_box_shows_the_value_in_use_on_every_page(browser, fields_scene):
+    server = fields_scene
+    st = settled(server, state(server)["job"] - 1)
+    url = server.url + "/scene/"
+    editor, watcher = open_page(browser, url, 1280, 800), open_page(browser, url, 1280, 800)
+    used = st["scenario"]["finger_friction"]
+    shown = f"{used:g}"
+    for page in (editor, watcher):
+        box_shows(page, FRICTION, shown)
+
+    box = gui_input(editor, FRICTION)
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially("abc", delay=50)
+    box.press("Tab")  # leaving the box commits the draft: refused
+    for page in (editor, watcher):
+        box_shows(page, FRICTION, shown)
+    says(editor, rf"{FRICTION}: \"abc\" is not a number; {shown} is in use")
+    now = state(server)
+    assert now["scenario"]["finger_friction"] == used and now["job"] == st["job"]
+
+    # Typed key by key, "0.7" is a draft ("0" is not sent on its way); Enter sends it once.
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially("0.7", delay=250)
+    now = state(server)
+    assert now["scenario"]["finger_friction"] == used and now["job"] == st["job"]
+    box.press("Enter")
+    planned = settled(server, st["job"])
+    assert planned["scenario"]["finger_friction"] == pytest.approx(0.7)
+    assert planned["job"] == st["job"] + 1
+    for page in (editor, watcher):
+        box_shows(page, FRICTION, "0.7")
+    assert editor.get_by_text(re.compile("is in use")).count() == 0  # the note went
     editor.close()
     watcher.close()

@@ -4,15 +4,144 @@
 // Viser's message sender keeps only the newest message per 50 ms, so the submit waits
 // 80 ms: a last keystroke's update still held back goes out first (the submit would
 // otherwise replace it, and the server would commit an older draft).
+//
+// A slider's own number box (viser's NumberInput beside the track) sent every keystroke
+// that parsed ("0" of "0.7" went to the server and re-planned), emptied itself on letters
+// while the slider kept its value, and clamped out-of-range numbers on blur without a
+// word. Here its keystrokes are a draft the page keeps to itself (their input events never
+// reach React) until Enter or leaving the box: a number in the slider's range is then
+// handed to viser once (the one value sent); anything else puts back the value in use
+// and says why under the row. The server still judges the value sent (the scenario's
+// validation), and writes the value in use back to every page.
 (() => {
   const formOf = (el) =>
     el instanceof HTMLInputElement && el.type === "text" ? el.closest("form") : null;
   const submit = (form) => setTimeout(() => form.isConnected && form.requestSubmit(), 80);
+
+  /** The slider beside a slider's number box, or null for any other input. */
+  const sliderOf = (el) => {
+    if (!(el instanceof HTMLInputElement) || !el.classList.contains("mantine-NumberInput-input"))
+      return null;
+    const row = el.closest(".mantine-NumberInput-root")?.parentElement;
+    return row?.querySelector(":scope > .mantine-Slider-root [role=slider]") ?? null;
+  };
+  const rowOf = (el) => el.closest(".mantine-NumberInput-root").parentElement;
+  const labelOf = (el) => {
+    const id = rowOf(el).querySelector(":scope > .mantine-Slider-root")?.id;
+    const label = id && document.querySelector(`label[for="${CSS.escape(id)}"]`);
+    return label ? label.textContent.trim() : "value";
+  };
+
+  // The same grammar as server/scene_fields.py: a decimal with an optional exponent.
+  const NUMBER = /^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$/;
+  const nativeValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value");
+  let passing = null; // the input event we hand to React ourselves
+
+  /** What the box showed last as React knows it: the value in use. */
+  const inUse = (box, slider) => box.getAttribute("value") ?? slider.getAttribute("aria-valuenow");
+
+  const NOTE = "prepush-slider-note";
+  const clearNote = (box) => rowOf(box).parentElement.querySelector(`:scope > .${NOTE}`)?.remove();
+  const note = (box, text) => {
+    clearNote(box);
+    const div = document.createElement("div");
+    div.className = NOTE;
+    div.setAttribute("role", "alert");
+    div.textContent = text;
+    div.style.cssText = "font-size: 0.75em; color: #c92a2a; text-align: right; padding-top: 2px;";
+    rowOf(box).after(div);
+  };
+
+  /** The props viser gave Mantine's NumberInput for this box (decimalScale: the places
+   * it shows; onChange: viser's own handler, which sends the value), or null. */
+  const viserProps = (box) => {
+    const key = Object.keys(box).find((k) => k.startsWith("__reactFiber$"));
+    let found = null; // the outermost component with a decimalScale: viser's element
+    for (let f = key && box[key]; f; f = f.return) {
+      const p = f.memoizedProps;
+      if (Number.isInteger(p?.decimalScale) && typeof p.onChange === "function") found = p;
+    }
+    return found;
+  };
+
+  const quoted = (t) => JSON.stringify(t.length <= 24 ? t : t.slice(0, 23) + "…");
+  const plain = (n) => {
+    const s = String(n);
+    return s.includes("e") ? n.toFixed(12).replace(/\.?0+$/, "") : s;
+  };
+
+  /** Use the slider box's draft: a number in range goes to viser, once; else revert. */
+  const commitSlider = (box, slider) => {
+    const shown = inUse(box, slider);
+    const typed = box.value.trim();
+    const t = typed.replace(/[\u2212\u2013]/g, "-").replace(/ /g, "");
+    if (Number(t) === Number(shown) && t !== "") {
+      box.value = shown; // nothing changes: show it as used
+      clearNote(box);
+      return;
+    }
+    const lo = Number(slider.getAttribute("aria-valuemin"));
+    const hi = Number(slider.getAttribute("aria-valuemax"));
+    const n = Number(t);
+    let why = null;
+    if (!t) why = "the box is empty: type a number";
+    else if (!NUMBER.test(t)) why = `${quoted(typed)} is not a number`;
+    else if (!Number.isFinite(n)) why = `${quoted(typed)} is not a finite number`;
+    else if (n < lo || n > hi) why = `${quoted(typed)} is outside the slider's ${lo} to ${hi}`;
+    if (why !== null) {
+      box.value = shown; // through React's own setter: React knows the box shows this
+      note(box, `${labelOf(box)}: ${why}; ${shown} is in use`);
+      return;
+    }
+    // The box shows the slider's precision (viser's decimalScale): send what it can show.
+    const props = viserProps(box);
+    const sent = props ? Number(n.toFixed(props.decimalScale)) : n;
+    if (sent === Number(shown)) {
+      box.value = shown;
+      note(box, `${labelOf(box)}: ${quoted(typed)} rounds to ${shown}, in use`);
+      return;
+    }
+    if (sent === n) clearNote(box);
+    else note(box, `${labelOf(box)}: ${quoted(typed)} → ${plain(sent)} (the slider's precision)`);
+    if (props) {
+      box.value = plain(sent);
+      props.onChange(sent); // viser's handler: the one value sent
+      return;
+    }
+    // (No handler found: past React's value tracker, so its onChange fires.)
+    nativeValue.set.call(box, plain(sent));
+    passing = new Event("input", { bubbles: true });
+    try {
+      box.dispatchEvent(passing);
+    } finally {
+      passing = null;
+    }
+  };
+
+  // Keystrokes, pastes and drops in a slider's box stay a draft: React never sees them
+  // (nor the browser's change event before a blur, which React also reads as an edit).
+  for (const kind of ["input", "change"]) {
+    document.addEventListener(
+      kind,
+      (e) => {
+        if (e !== passing && sliderOf(e.target)) e.stopPropagation();
+      },
+      true,
+    );
+  }
   document.addEventListener(
     "keydown",
     (e) => {
+      if (e.key !== "Enter" || e.isComposing) return;
+      const slider = sliderOf(e.target);
+      if (slider) {
+        e.preventDefault();
+        e.stopPropagation();
+        commitSlider(e.target, slider);
+        return;
+      }
       const form = formOf(e.target);
-      if (e.key !== "Enter" || e.isComposing || !form) return;
+      if (!form) return;
       e.preventDefault(); // not the browser's own submit now: ours, after the last keystroke
       e.stopPropagation();
       submit(form);
@@ -22,6 +151,8 @@
   document.addEventListener(
     "focusout",
     (e) => {
+      const slider = sliderOf(e.target);
+      if (slider) return commitSlider(e.target, slider); // before Mantine's blur (its clamp)
       const form = formOf(e.target);
       if (form) submit(form);
     },
