@@ -8,11 +8,12 @@ pause on the last pose. The same function serves the scene's "Export replay" but
 ``prepush plan ... --html FILE`` and ``GET /api/plans/{id}/replay.html``.
 
 Each build runs a private viser server for a moment: at most ``REPLAY_SLOTS`` at once in
-the process. The API's requests go through :func:`replay_html_async`, whose
-:class:`ReplayGate` lets at most ``REPLAY_QUEUE`` of them wait for a slot, on the event
-loop (holding no thread: the default executor's few threads also validate request bodies),
-for at most ``REPLAY_WAIT_S``; the rest are refused at once with :class:`ReplayBusy` (the
-route's 503 with Retry-After).
+the process. The scene's export takes a slot at once or is told "busy"
+(:func:`build_slot_now`), so clicks queue no threads. The API's requests go through
+:func:`replay_html_async`, whose :class:`ReplayGate` lets at most ``REPLAY_QUEUE`` of them
+wait for a slot, on the event loop (holding no thread: the default executor's few threads
+also validate request bodies), for at most ``REPLAY_WAIT_S``; the rest are refused at
+once with :class:`ReplayBusy` (the route's 503 with Retry-After).
 """
 
 from __future__ import annotations
@@ -119,53 +120,69 @@ async def replay_html_async(plan: Plan, gate: ReplayGate | None = None) -> str:
         return await asyncio.to_thread(replay_html, plan)
 
 
-def replay_html(plan: Plan, steps_per_s: float = STEPS_PER_S) -> str:
-    """The HTML document replaying ``plan`` (found or not: then the start and the goal)."""
+def build_slot_now() -> contextlib.ExitStack:
+    """One of the process's ``REPLAY_SLOTS`` build slots, taken now (the scene's export:
+    a click gets a slot or a "busy" at once, and no thread waits); hold it with ``with``
+    around :func:`replay_html` with ``slot_held=True``. Raises :class:`ReplayBusy`."""
+    if not _BUILDING.acquire(blocking=False):
+        raise ReplayBusy(f"the replay builder is busy ({REPLAY_SLOTS} at once)")
+    held = contextlib.ExitStack()
+    held.callback(_BUILDING.release)
+    return held
+
+
+def replay_html(plan: Plan, steps_per_s: float = STEPS_PER_S, *, slot_held: bool = False) -> str:
+    """The HTML document replaying ``plan`` (found or not: then the start and the goal).
+    It waits for a build slot unless the caller holds one (``slot_held``)."""
+    with contextlib.nullcontext() if slot_held else _BUILDING:
+        return _build(plan, steps_per_s)
+
+
+def _build(plan: Plan, steps_per_s: float) -> str:
     from server.scene_objects import PhysicalScene, xyz
 
     scenario = Scenario(plan.scenario)
-    with _BUILDING:
-        with contextlib.redirect_stdout(io.StringIO()):
-            server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        try:
-            scene = server.scene
-            scene.configure_environment_map(None)
-            scene.add_light_ambient("/lights/ambient", intensity=1.2)
-            scene.add_light_hemisphere("/lights/sky", intensity=1.0)
-            scene.add_light_directional("/lights/key", intensity=1.6, position=(0.2, -1.0, 0.8))
-            scene.set_up_direction("+z")
-            objects = PhysicalScene(server)
-            objects.build(scenario)
-            objects.goal_controls.visible = False  # no gizmo in a replay: the ghost stays
-            poses = plan.poses()
-            labels = _step_labels(plan, scenario)
-            objects.show_trace(scenario, poses, labels[:-1] if len(labels) else labels)
-            scene.add_label(
-                "/title",
-                _title(plan),
-                position=xyz(np.array([scenario.start[0], scenario.start[1] + 0.06]))[0],
-                font_screen_scale=1.1,
-            )
-            cam = server.initial_camera
-            centre = 0.5 * (np.asarray(scenario.start[:2]) + np.asarray(scenario.goal[:2]))
-            cam.look_at = xyz(centre, 0.0)[0]
-            cam.position = xyz(centre, -0.32)[0] + np.array([0.0, 0.0, 0.03])
-            cam.up = (0.0, 0.0, 1.0)
-            cam.fov = math.radians(45)
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = server.scene
+        scene.configure_environment_map(None)
+        scene.add_light_ambient("/lights/ambient", intensity=1.2)
+        scene.add_light_hemisphere("/lights/sky", intensity=1.0)
+        scene.add_light_directional("/lights/key", intensity=1.6, position=(0.2, -1.0, 0.8))
+        scene.set_up_direction("+z")
+        objects = PhysicalScene(server)
+        objects.build(scenario)
+        objects.goal_controls.visible = False  # no gizmo in a replay: the ghost stays
+        poses = plan.poses()
+        labels = _step_labels(plan, scenario)
+        objects.show_trace(scenario, poses, labels[:-1] if len(labels) else labels)
+        scene.add_label(
+            "/title",
+            _title(plan),
+            position=xyz(np.array([scenario.start[0], scenario.start[1] + 0.06]))[0],
+            font_screen_scale=1.1,
+        )
+        cam = server.initial_camera
+        centre = 0.5 * (np.asarray(scenario.start[:2]) + np.asarray(scenario.goal[:2]))
+        cam.look_at = xyz(centre, 0.0)[0]
+        cam.position = xyz(centre, -0.32)[0] + np.array([0.0, 0.0, 0.03])
+        cam.up = (0.0, 0.0, 1.0)
+        cam.fov = math.radians(45)
 
-            objects.set_pose(poses[0])
-            objects.highlight(int(labels[0]) if len(labels) else None)
-            recorder = server.get_scene_serializer()
-            recorder.insert_sleep(HOLD_S)
-            for j in range(1, len(poses)):
-                objects.set_pose(poses[j])
-                objects.highlight(int(labels[j]))
-                recorder.insert_sleep(1.0 / max(steps_per_s, 1e-3))
-            recorder.insert_sleep(HOLD_S)
-            return recorder.as_html()
-        finally:
-            with contextlib.redirect_stdout(io.StringIO()):
-                server.stop()
+        objects.set_pose(poses[0])
+        objects.highlight(int(labels[0]) if len(labels) else None)
+        recorder = server.get_scene_serializer()
+        recorder.insert_sleep(HOLD_S)
+        for j in range(1, len(poses)):
+            objects.set_pose(poses[j])
+            objects.highlight(int(labels[j]))
+            recorder.insert_sleep(1.0 / max(steps_per_s, 1e-3))
+        recorder.insert_sleep(HOLD_S)
+        return recorder.as_html()
+    finally:
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
 
 
 def _step_labels(plan: Plan, scenario: Scenario) -> np.ndarray:

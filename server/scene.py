@@ -42,7 +42,7 @@ from planner.scenario import (
     rest_hold,
 )
 from server.engine import Engine, ScenePlanner
-from server.replay_html import replay_html
+from server.replay_html import ReplayBusy, build_slot_now, replay_html
 from server.scene_fields import FieldError
 from server.scene_gui import SceneGui
 from server.scene_nodes import world_poses
@@ -67,6 +67,8 @@ DEBOUNCE_S = 0.15
 MESH_FACES = 200_000
 """Uploaded meshes with more triangles are drawn as their extruded profile."""
 FRAME_S = 1 / 30
+EXPORT_BUSY = "export: busy"
+"""How the scene says every replay build slot is taken (the message then says why)."""
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
@@ -658,10 +660,18 @@ class LiveScene:
             self._error("export: no plan for these settings yet (press Plan)")
             return
         plan, name = self.plan, f"{self.scenario.name}-replay.html"
+        try:  # a slot now or "busy": clicks start no threads that wait for one
+            slot = build_slot_now()
+        except ReplayBusy as exc:
+            self._error(f"{EXPORT_BUSY} ({exc}): try again in a moment")
+            return
+        if self.gui.errors.content.startswith(f"⚠ {EXPORT_BUSY}"):
+            self.gui.errors.content = ""
 
         def build() -> None:  # off the writer thread: it runs a private viser server
             try:
-                html = replay_html(plan).encode("utf-8")
+                with slot:
+                    html = replay_html(plan, slot_held=True).encode("utf-8")
                 client.send_file_download(name, html, save_immediately=True)
             except Exception as exc:
                 self.post("error_message", f"export failed: {type(exc).__name__}: {exc}")

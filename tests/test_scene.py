@@ -484,3 +484,42 @@ def test_the_status_line_says_what_blocked_the_search(scene):
     assert f"stopped by: {st['reason']}" in scene.gui.stats.content
     scene.post("load", SCENARIO)
     wait_finished(scene, st["job"])
+
+
+def test_export_says_busy_when_every_build_slot_is_taken(scene):
+    """The scene's Export replay takes a build slot at once or says "busy": clicks start no
+    threads that wait for a slot. With every slot held elsewhere (real slots: the API's
+    builds take the same ones), a click is refused in the errors line and starts no
+    export thread; once a slot is free, the next click downloads the replay and the
+    message goes."""
+    import queue
+    import threading
+
+    from server.replay_html import REPLAY_SLOTS, build_slot_now
+
+    assert settled(scene)["found"]
+    downloads: queue.Queue = queue.Queue()
+    client = SimpleNamespace(
+        send_file_download=lambda name, data, save_immediately: downloads.put((name, data))
+    )
+
+    def exporting() -> int:
+        return sum(t.name == "scene-export" for t in threading.enumerate())
+
+    held = [build_slot_now() for _ in range(REPLAY_SLOTS)]
+    try:
+        for _ in range(3):
+            scene.post("export", client)
+        deadline = time.monotonic() + 10
+        while "export: busy" not in scene.gui.errors.content and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert re.search(r"export: busy .*try again", scene.gui.errors.content)
+        assert exporting() == 0 and downloads.empty()
+    finally:
+        for slot in held:
+            slot.close()
+
+    scene.post("export", client)
+    name, data = downloads.get(timeout=60)
+    assert name.endswith("-replay.html") and b"__VISER_EMBED_DATA__" in data
+    assert "export: busy" not in scene.gui.errors.content
