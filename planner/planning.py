@@ -15,7 +15,7 @@ from planner.mechanics.geometry import Array
 from planner.mechanics.motion_cone import MotionCones
 from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Blocked, HistoryPoint, Plan, Push, pose_error
-from planner.scenario import Scenario, patch_on_profile
+from planner.scenario import PatchFit, Scenario
 from planner.search import trrt
 from planner.search.trrt import Progress, TRRTResult, TRRTSettings, TRRTStar
 
@@ -41,12 +41,7 @@ def grasp_validator(scenario: Scenario, low: Array, high: Array) -> Callable[[Ar
     ``planner.grasp_clearance`` to spare, origin in bounds."""
     f = np.asarray(scenario.spec.fingers.center, dtype=float)
     radius = scenario.spec.fingers.radius + scenario.spec.planner.grasp_clearance
-
-    def valid(q: Array) -> Array:
-        ok = patch_on_profile(scenario.polygon, f, radius, q)
-        return ok & np.all((q[:, :2] >= low[:2]) & (q[:, :2] <= high[:2]), axis=1)
-
-    return valid
+    return PatchFit(scenario.polygon, f, radius, low[:2], high[:2])
 
 
 def hold_validator(model: StablePushModel, margin: float) -> Callable[[Array], Array]:

@@ -354,6 +354,109 @@ def patch_on_profile(
     return polygon.contains(centre) & (polygon.clearance(centre) >= radius)
 
 
+class PatchFit:
+    """:func:`patch_on_profile` for one profile, patch centre and radius, with everything
+    that does not depend on the pose computed once: the planner asks it at every pose it
+    visits, mostly one to eight at a time, where the cost is the number of numpy calls.
+
+    On a convex profile (every built-in but the T-shape) the profile is the intersection
+    of its edges' inner half-planes, so the disc fits iff its centre lies at least
+    ``radius`` inside every edge's line: one product per batch. Other profiles take
+    :func:`patch_on_profile`'s test (even-odd membership and the distance to the nearest
+    edge). A single pose is tested on Python floats. ``low``/``high`` (2,), if given,
+    also bound the pose's origin (x, z). The verdicts are patch_on_profile's up to float
+    round-off (a test compares them)."""
+
+    def __init__(
+        self,
+        polygon: geometry.Polygon,
+        center: np.ndarray,
+        radius: float,
+        low: np.ndarray | None = None,
+        high: np.ndarray | None = None,
+    ):
+        self.polygon = polygon
+        self.center = np.asarray(center, dtype=float)
+        self.radius = float(radius)
+        self.low = None if low is None else np.asarray(low, dtype=float)[:2]
+        self.high = None if high is None else np.asarray(high, dtype=float)[:2]
+        a, e = polygon.a, polygon.e
+        turn = e[:, 0] * np.roll(e[:, 1], -1) - e[:, 1] * np.roll(e[:, 0], -1)
+        # Strictly: a straight angle's round-off may go either way, so it takes the
+        # general test.
+        self.convex = geometry.signed_area(a) > 0 and bool(np.all(turn > 0.0))
+        length = np.sqrt(polygon.e_len2)
+        self.normals = np.stack([-e[:, 1], e[:, 0]], axis=1) / length[:, None]  # inward (CCW)
+        self.offsets = (self.normals * a).sum(axis=1)
+        self._lines = list(
+            zip(
+                self.normals[:, 0].tolist(),
+                self.normals[:, 1].tolist(),
+                self.offsets.tolist(),
+                strict=True,
+            )
+        )
+        self._edges = list(
+            zip(
+                a[:, 0].tolist(),
+                a[:, 1].tolist(),
+                polygon.b[:, 1].tolist(),
+                e[:, 0].tolist(),
+                e[:, 1].tolist(),
+                polygon.e_len2.tolist(),
+                polygon._slope.tolist(),
+                strict=True,
+            )
+        )
+        self._bounds = (
+            None
+            if self.low is None or self.high is None
+            else (*self.low.tolist(), *self.high.tolist())
+        )
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        """(B,) bool for poses q (B, 3)."""
+        q = np.asarray(q, dtype=float)
+        if len(q) == 1:
+            return np.array([self._one(*q[0].tolist())])
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        dx, dz = self.center[0] - q[:, 0], self.center[1] - q[:, 1]
+        px, pz = c * dx - s * dz, s * dx + c * dz  # R(theta)^T (f - o)
+        if self.convex:
+            inside = px[:, None] * self.normals[:, 0] + pz[:, None] * self.normals[:, 1]
+            ok = (inside - self.offsets).min(axis=1) >= self.radius
+        else:
+            centre = np.stack([px, pz], axis=1)
+            ok = self.polygon.contains(centre) & (self.polygon.clearance(centre) >= self.radius)
+        if self.low is not None and self.high is not None:
+            xz = q[:, :2]
+            ok &= ((xz >= self.low) & (xz <= self.high)).all(axis=1)
+        return ok
+
+    def _one(self, x: float, z: float, theta: float) -> bool:
+        if self._bounds is not None:
+            x0, z0, x1, z1 = self._bounds
+            if not (x0 <= x <= x1 and z0 <= z <= z1):
+                return False
+        c, s = math.cos(theta), math.sin(theta)
+        dx, dz = float(self.center[0]) - x, float(self.center[1]) - z
+        px, pz = c * dx - s * dz, s * dx + c * dz
+        r = self.radius
+        if self.convex:
+            return all(nx * px + nz * pz - off >= r for nx, nz, off in self._lines)
+        # patch_on_profile's arithmetic, edge by edge.
+        crossings = 0
+        least = math.inf
+        for ax, az, bz, ex, ez, len2, slope in self._edges:
+            if (az > pz) != (bz > pz) and px < ax + (pz - az) * slope:
+                crossings += 1
+            ux, uz = px - ax, pz - az
+            t = min(max((ux * ex + uz * ez) / len2, 0.0), 1.0)
+            gx, gz = ux - t * ex, uz - t * ez
+            least = min(least, gx * gx + gz * gz)
+        return crossings % 2 == 1 and math.sqrt(least) >= r
+
+
 def rest_hold(spec: ScenarioSpec, q: np.ndarray, profile_ccw: np.ndarray) -> GraspHold:
     """The grasp-alone hold at pose q (3,): the finger patch's limit surface (the exact disc
     unless the ellipsoid is chosen) against the weight. The scenario's validation and the

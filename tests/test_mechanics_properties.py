@@ -14,6 +14,7 @@ import math
 import os
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from mechanics_support import box_doc, map_points, point, rot, segment
@@ -25,7 +26,7 @@ from planner.mechanics.friction_cone import (
     sticking_wrench_vertices,
 )
 from planner.mechanics.stable_push import StablePushModel
-from planner.scenario import parse_scenario
+from planner.scenario import load_scenario, parse_scenario
 
 SETTINGS = settings(
     max_examples=int(os.environ.get("PREPUSH_HYPOTHESIS_EXAMPLES", "120")),
@@ -223,13 +224,14 @@ def _closest_in_set(w, verts):
 @given(data=st.data(), doc=scenarios())
 def test_single_and_batch_agree(data, doc):
     model = StablePushModel(parse_scenario(doc))
-    pairs = [data.draw(motions(model.scenario)) for _ in range(4)]
+    # More than the 8 motions that are checked one by one: the batch's own arithmetic.
+    pairs = [data.draw(motions(model.scenario)) for _ in range(12)]
     qs = np.array([p[0] for p in pairs])
     dqs = np.array([p[1] for p in pairs])
     batch = model.feasible_pushers(qs, dqs)
     single = np.array([model.feasible_pushers(q, dq)[0] for q, dq in pairs])
     np.testing.assert_array_equal(batch, single)
-    assert batch.shape == (4, 4)
+    assert batch.shape == (12, 4)
 
 
 # ------------------------------------------------------------------ symmetries
@@ -306,3 +308,17 @@ def test_translating_the_object_frame(data, doc, ex, ez):
     q_t = np.array([q[0] + delta[0], q[1] + delta[1], q[2]])
     dq_t = np.array([dq[0] + dq[2] * delta[1], dq[1] - dq[2] * delta[0], dq[2]])
     compare(model, q, dq, model_t, q_t, dq_t, lambda w: w)
+
+
+@pytest.mark.parametrize("patch", ["disc", "ellipsoid"])
+def test_one_pose_hold_margin_is_the_batch_one(patch):
+    """The planner asks the grasp-alone hold one pose at a time (on floats): the same
+    margins as the batch (numpy) path, so the same verdicts at any hold margin."""
+    s = load_scenario("square-prism-offset-low-friction").with_changes(fingers={"model": patch})
+    model = StablePushModel(s)
+    rng = np.random.default_rng(3)
+    q = s.start + rng.uniform(-1, 1, (500, 3)) * [0.1, 0.02, 1.5]
+    batch = model.hold_margins(q)
+    assert (batch > 0.15).any() and (batch < 0).any()
+    one = np.array([model.hold_margins(p[None])[0] for p in q])
+    np.testing.assert_allclose(one, batch, rtol=0, atol=1e-12)

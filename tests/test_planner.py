@@ -13,10 +13,11 @@ import pytest
 from conftest import run_prepush, wait_for_job
 
 from planner.bench import TABLE_II
+from planner.mechanics.geometry import Polygon
 from planner.mechanics.stable_push import StablePushModel
 from planner.plan import Plan, patch_clearance, recheck, rest_checks
 from planner.planning import default_bounds, grasp_validator, plan_regrasp
-from planner.scenario import ScenarioError, load_scenario
+from planner.scenario import PatchFit, ScenarioError, load_scenario
 from planner.search.trrt import TRRTSettings, TRRTStar
 
 REGRASPS = [name for name, _ in TABLE_II]
@@ -246,6 +247,43 @@ def test_clearance_is_kept_along_the_plan():
     assert grasp_validator(tight, low, high)(q)[0] and not grasp_validator(s, low, high)(q)[0]
     plan = plan_regrasp(s, seed=0, max_switch_overs=99)
     assert plan.found and patch_clearance(plan) >= 1e-3 - 1e-12
+
+
+@pytest.mark.parametrize("name", [*REGRASPS, "straight-angle"])
+def test_grasp_validator_is_the_patch_inside_the_profile_and_the_bounds(name):
+    """The planner's grasp test (convex profiles by their edges' half-planes, others by
+    membership and distance to the edges, one pose on floats) against shapely's distance
+    from the finger centre to the profile's boundary."""
+    import shapely
+
+    s = load_scenario("square-prism-offset-high-friction" if name == "straight-angle" else name)
+    low, high = default_bounds(s)
+    valid = grasp_validator(s, low, high)
+    f = s.spec.fingers
+    radius = f.radius + s.spec.planner.grasp_clearance
+    profile = s.profile
+    if name == "straight-angle":
+        # A convex profile with a vertex on a straight edge takes the general test.
+        profile = np.insert(profile, 1, (profile[0] + profile[1]) / 2, axis=0)
+        valid = PatchFit(Polygon(profile), np.asarray(f.center), radius, low, high)
+        assert not valid.convex
+    else:
+        assert valid.convex == (name != "t-shape")
+    rng = np.random.default_rng(7)
+    q = s.start + rng.uniform(-1, 1, (3000, 3)) * [0.03, 0.03, 1.2]
+    c, si = np.cos(q[:, 2]), np.sin(q[:, 2])
+    dx, dz = f.center[0] - q[:, 0], f.center[1] - q[:, 1]
+    centre = np.stack([c * dx - si * dz, si * dx + c * dz], axis=1)
+    poly = shapely.Polygon(profile)
+    points = shapely.points(centre)
+    gap = shapely.distance(poly.exterior, points) - radius
+    expect = shapely.contains(poly, points) & (gap >= 0)
+    expect &= np.all((q[:, :2] >= low[:2]) & (q[:, :2] <= high[:2]), axis=1)
+    clear = np.abs(gap) > 1e-12  # not on the boundary, where rounding decides
+    assert 0.05 < expect.mean() < 0.95
+    np.testing.assert_array_equal(valid(q)[clear], expect[clear])
+    one = np.array([valid(x[None])[0] for x in q[:500]])
+    np.testing.assert_array_equal(one[clear[:500]], expect[:500][clear[:500]])
 
 
 def test_unreachable_goal_ends_at_the_budget_with_no_plan():

@@ -11,6 +11,7 @@ All wrenches returned are ``(fx, fz, ty)`` in the object frame about the centre 
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -298,6 +299,18 @@ class StablePushModel:
         self._tol = FACE_TOLERANCE
         self._eq_tol = EQUALITY_TOLERANCE * FACE_TOLERANCE
         self._n_faces = len(self._faces)
+        self._com = tuple(self.com.tolist())
+        self._patch_x = float(self.patch_center[0])
+        self._curve_psi = curve.psi.tolist()
+        self._curve_radius = curve.radius.tolist()
+        # Per pusher its robust cone's faces and equalities as rows of floats.
+        self._cone_rows = [
+            (
+                [tuple(f) for f in c.faces.tolist()],
+                [tuple(e) for e in np.reshape(c.equalities, (-1, 3)).tolist()],
+            )
+            for c in self.robust_cones
+        ]
 
     # ---------------------------------------------------------------- motion wrench
 
@@ -392,16 +405,130 @@ class StablePushModel:
         robust cones when a margin is set), one that the pusher pushes where the grasp
         alone could hold the object at rest (:meth:`approach`)? Accepts a single (3,)
         pair or a batch."""
-        ok = self._friction_feasible(q, dq)
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        sliding = self.continuous and q.shape[-1:] == (3,) and q.shape == dq.shape
+        if sliding and q.ndim == 1:
+            q, dq = q[None], dq[None]
+        if sliding and q.ndim == 2 and dq.any(axis=1).all():
+            # No finger point sticks (the patch is continuous, every motion moves).
+            if len(q) > _ONE_BY_ONE:
+                ok, pushes = self._sliding_batch(q, dq)
+            else:
+                rows = [
+                    self._sliding_one(*a, *b) for a, b in zip(q.tolist(), dq.tolist(), strict=True)
+                ]
+                ok = np.array([r[0] for r in rows])
+                pushes = np.array([r[1] for r in rows])
+        else:
+            ok = self._friction_feasible(q, dq)
+            if not self.must_push:
+                return ok
+            pushes = self._pushes(q, dq)
         if not self.must_push:
             return ok
-        idle = ok & ~self._pushes(q, dq)
+        idle = ok & ~pushes
         if idle.any():
             # Only where the grasp alone holds the object at rest is resting a solution.
             rows = idle.any(axis=1)
             held = self.hold_margins(np.atleast_2d(np.asarray(q, dtype=float))[rows]) >= 0.0
             ok[rows] &= ~(idle[rows] & held[:, None])
         return ok
+
+    def _sliding_one(
+        self, x: float, z: float, theta: float, dx: float, dz: float, dt: float
+    ) -> tuple[list[bool], list[bool]]:
+        """Per pusher (friction-feasible, pushes) for one pose and nonzero motion on the
+        continuous patch, on Python floats: :meth:`_feasible_one`'s arithmetic with the
+        cone faces' and the ends' tests written out too (for one motion the cost is the
+        number of calls, not the flops)."""
+        h = self.h
+        vx, vz, w = dx / h, dz / h, dt / h
+        c, s = math.cos(theta), math.sin(theta)
+        com_x, com_z = self._com
+        cx = c * com_x + s * com_z + x
+        cz = -s * com_x + c * com_z + z
+        vcx = vx + w * (cz - z)
+        vcz = vz - w * (cx - x)
+        fx, fz, torque = self._patch_wrench_one(vx - w * z, vz + w * x, w)
+        torque -= cz * fx - cx * fz  # about the gripper origin -> about the COM
+        gx = fx - self.mass * vcx / h
+        gz = fz - self.weight - self.mass * vcz / h
+        ty = torque - self.inertia * w / h
+        r0, r1, r2 = -(c * gx - s * gz), -(s * gx + c * gz), -ty / self.rho
+        norm = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        tol, eq_tol = self._tol * norm, self._eq_tol * norm
+        ok = [
+            max(a * r0 + b * r1 + d * r2 for a, b, d in faces) <= tol
+            and all(abs(a * r0 + b * r1 + d * r2) <= eq_tol for a, b, d in eqs)
+            for faces, eqs in self._cone_rows
+        ]
+        if not self.must_push:
+            return ok, ok
+        size = math.sqrt(dx * dx + dz * dz + (self.rho * dt) ** 2)
+        ox, oz = c * dx - s * dz, s * dx + c * dz
+        least = MIN_APPROACH * size
+        pushes = [False] * len(ok)
+        for (nx, nz, lever), i in self._approach_one:
+            if nx * ox + nz * oz + lever * dt > least:
+                pushes[i] = True
+        return ok, pushes
+
+    def _sliding_batch(self, q: Array, dq: Array) -> tuple[Array, Array]:
+        """((B, P), (B, P)) for poses q (B, 3) and nonzero motions dq (B, 3) on the
+        continuous patch (no point sticks): :meth:`_friction_feasible` and
+        :meth:`_pushes`, the arithmetic of :meth:`_patch_motion_wrench`,
+        :meth:`_all_sliding_stable` and :meth:`approach` in one pass on columns (the
+        planner's batches are small, so the cost is the number of numpy calls)."""
+        x, z, theta = q[:, 0], q[:, 1], q[:, 2]
+        c, s = np.cos(theta), np.sin(theta)
+        h = self.h
+        com_x, com_z = float(self.com[0]), float(self.com[1])
+        px, pz = float(self.patch_center[0]), float(self.patch_center[1])
+        cx = c * com_x + s * com_z + x
+        cz = -s * com_x + c * com_z + z
+        vx, vz, w = dq[:, 0] / h, dq[:, 1] / h, dq[:, 2] / h
+        vcx = vx + w * (cz - z)
+        vcz = vz - w * (cx - x)
+        # The patch centre's twist and the limit surface's wrench there.
+        ux = vx + w * (pz - z)
+        uz = vz - w * (px - x)
+        surface = self.motion_surface
+        if surface.model == "disc":
+            speed = np.hypot(ux, uz)
+            radius = surface.radius
+            beta = np.arctan2(np.abs(w) * radius, speed)
+            curve = disc_curve()
+            limit = surface.force_limit
+            with np.errstate(invalid="ignore", divide="ignore"):
+                force = limit * np.interp(beta, curve.beta, curve.force)
+                k = np.where(speed > 0.0, -force / speed, 0.0)
+            fx, fz = k * ux, k * uz
+            tau = (limit * radius) * np.interp(beta, curve.beta, curve.torque)
+            ty = -tau * np.sign(w)
+        else:
+            patch = surface.friction_wrench(np.stack([ux, uz, w], axis=1))
+            fx, fz, ty = patch[:, 0], patch[:, 1], patch[:, 2]
+        tsy = ty + (pz - cz) * fx - (px - cx) * fz
+        # + gravity - M a, into the object frame: the required pusher wrench is minus it.
+        m = self.mass / h
+        gx = fx - m * vcx
+        gz = fz - self.weight - m * vcz
+        required = np.empty((len(q), 3))
+        required[:, 0] = s * gz - c * gx
+        required[:, 1] = -(s * gx + c * gz)
+        required[:, 2] = (self.inertia / h * w - tsy) / self.rho
+        ok = self._all_sliding_stable(required)
+        if not self.must_push:
+            return ok, ok
+        # Approach: each end's advance, the origin's motion in the object frame.
+        motion = np.empty((len(q), 3))
+        motion[:, 0] = c * dq[:, 0] - s * dq[:, 1]
+        motion[:, 1] = s * dq[:, 0] + c * dq[:, 1]
+        motion[:, 2] = dq[:, 2]
+        most = np.maximum.reduceat(motion @ self.approach_rows.T, self._end_start, axis=1)
+        size = np.sqrt(dq[:, 0] ** 2 + dq[:, 1] ** 2 + (self.rho * dq[:, 2]) ** 2)
+        return ok, most > MIN_APPROACH * size[:, None]
 
     def _friction_feasible(self, q: Array, dq: Array) -> Array:
         """(B, P) :meth:`feasible_pushers` without the approach condition."""
@@ -541,7 +668,35 @@ class StablePushModel:
 
     def hold_margins(self, q: Array) -> Array:
         """(B,) friction fraction the grasp spares holding the object at rest at q (B, 3)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape == (1, 3) and self.surface.force_limit > 0.0:
+            return np.array([self._hold_margin_one(float(q[0, 0]), float(q[0, 2]))])
         return hold_margin(self.surface, q, self.com, self.patch_center, self.weight)
+
+    def _hold_margin_one(self, x: float, theta: float) -> float:
+        """:func:`hold_margin` for one pose on Python floats (the planner asks it at every
+        node): the patch must carry the weight and its torque ``-rx m g`` about its
+        centre, ``rx`` the COM's x relative to the patch centre (gripper frame)."""
+        surface = self.surface
+        com_x, com_z = self._com
+        rx = math.cos(theta) * com_x + math.sin(theta) * com_z + x - self._patch_x
+        limit = surface.force_limit
+        f = abs(self.weight) / limit
+        tau = abs(rx * self.weight) / (limit * surface.radius)
+        if surface.model == "ellipsoid":
+            gauge = math.sqrt(f * f + (tau / TORQUE_FACTOR) ** 2)
+        else:
+            # np.interp of the curve's radius at the wrench's angle psi.
+            psi, xp, fp = math.atan2(tau, f), self._curve_psi, self._curve_radius
+            if psi <= xp[0]:
+                reach = fp[0]
+            elif psi >= xp[-1]:
+                reach = fp[-1]
+            else:
+                j = bisect.bisect_right(xp, psi) - 1
+                reach = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (psi - xp[j]) + fp[j]
+            gauge = math.hypot(f, tau) / reach
+        return 1.0 - gauge if gauge <= 1.0 else -(1.0 - 1.0 / gauge)
 
     # ---------------------------------------------------------------- full answer
 
