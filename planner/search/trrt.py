@@ -968,79 +968,127 @@ class TRRTStar:
         # duplicates arise where several extensions end exactly on the goal.
         gap = self.distance(tree.q[near], q_new) if len(near) else np.zeros(0)
         near = near[(near != parent) & (gap > 1e-6 * s.step)]
-        cand = np.concatenate([[parent], near]).astype(np.int64)
-        leave, from_label, sw = self.arrival(tree.cost[cand], tree.switches[cand], tree.rest[cand])
-        length = self.distance(tree.q[cand], q_new)
-        bound = leave + (s.keep_cost * length / s.step)[:, None]  # (C, P) if feasible
-        ok = np.zeros((len(cand), self.labels), dtype=bool)
-        ok[0] = labels
+        cand = [parent, *near.tolist()]
+        # The candidates' rows are a few numbers each (C <= near_count + 1, P labels):
+        # they are handled as Python lists, where numpy's per-call cost would dominate.
+        length = self.distance(tree.q[cand], q_new).tolist()
+        leave, from_label, sw = self._arrivals(
+            tree.cost[cand].tolist(), tree.switches[cand].tolist(), tree.rest[cand].tolist()
+        )
+        # (C, P) the cost of arriving with each label, if the edge is feasible.
+        bound = [
+            [c + s.keep_cost * d / s.step for c in row]
+            for row, d in zip(leave, length, strict=True)
+        ]
+        first = labels.tolist()
+        ok = [first] + [[False] * self.labels for _ in near]
         # optimEdge: per label, the cheapest feasible parent. Only near nodes that could
         # beat the chain's parent for some label are checked (the check is the cost).
-        via_parent = np.where(labels, bound[0], np.inf)
+        inf = math.inf
+        via_parent = [b if f else inf for b, f in zip(bound[0], first, strict=True)]
         if rest is None:
             rest = self._rest(q_new)
-        gain = bound[1:] < via_parent - 1e-12
-        if rest and labels.any():
+        limit = [v - 1e-12 for v in via_parent]
+        if rest and any(first):
             # Where labels may change, leaving with a label costs at most a switch-over
             # from the cheapest arrival (and one more switch-over than it): an arrival
             # with the label that costs more and has no fewer switch-overs is never used
             # (not to leave, nor to end a plan), so its edge is not checked.
-            m = int(np.argmin(via_parent))
-            gain &= (bound[1:] <= via_parent[m] + s.switch_cost + 1e-12) | (sw[1:] < sw[0, m] + 1)
-        worth = np.flatnonzero(gain.any(axis=1))
-        if len(worth):
+            m = via_parent.index(min(via_parent))
+            dearest = via_parent[m] + s.switch_cost + 1e-12
+            fewer = sw[0][m] + 1
+            worth = [
+                c
+                for c in range(1, len(cand))
+                if any(
+                    b < lim and (b <= dearest or n < fewer)
+                    for b, lim, n in zip(bound[c], limit, sw[c], strict=True)
+                )
+            ]
+        else:
+            worth = [
+                c
+                for c in range(1, len(cand))
+                if any(b < lim for b, lim in zip(bound[c], limit, strict=True))
+            ]
+        if worth:
             ends = np.repeat(q_new[None], len(worth), axis=0)
-            ok[1 + worth] = self._edge_labels(tree.q[near[worth]], ends)
-        total = np.where(ok, bound, np.inf)
-        pick = np.argmin(total, axis=0)  # (P,)
+            starts = tree.q[[cand[c] for c in worth]]
+            for c, row in zip(worth, self._edge_labels(starts, ends).tolist(), strict=True):
+                ok[c] = row
         i = tree.add(q_new, rest)
         nn.add(q_new)
-        for lab in np.flatnonzero(np.isfinite(total[pick, np.arange(self.labels)])):
-            c = pick[lab]
-            tree.link(
-                i,
-                int(lab),
-                int(cand[c]),
-                int(from_label[c, lab]),
-                float(total[c, lab]),
-                int(sw[c, lab]),
-            )
+        for lab in range(self.labels):
+            # The first cheapest feasible candidate (np.argmin's tie rule).
+            best, pick = inf, -1
+            for c in range(len(cand)):
+                if ok[c][lab] and bound[c][lab] < best:
+                    best, pick = bound[c][lab], c
+            if pick >= 0 and best < inf:
+                tree.link(i, lab, cand[pick], from_label[pick][lab], best, sw[pick][lab])
         if len(near):
             self._rewire(tree, i, near)
         return i
+
+    def _arrivals(
+        self, cost: list[list[float]], switches: list[list[int]], rest: list[bool]
+    ) -> tuple[list[list[float]], list[list[int]], list[list[int]]]:
+        """:meth:`arrival` for a few nodes' rows as Python lists (the same arithmetic and
+        tie rules): per node, the cheapest way to leave with each label."""
+        leave, from_label, sw = [], [], []
+        switch = self.s.switch_cost
+        for row, sws, r in zip(cost, switches, rest, strict=True):
+            m = row.index(min(row))
+            switched = row[m] + (switch if r else math.inf)
+            keep = [c <= switched for c in row]
+            leave.append([c if k else switched for c, k in zip(row, keep, strict=True)])
+            from_label.append([lab if k else m for lab, k in enumerate(keep)])
+            sw.append([n if k else sws[m] + 1 for n, k in zip(sws, keep, strict=True)])
+        return leave, from_label, sw
 
     def _rewire(self, tree: Tree, i: int, near: np.ndarray) -> None:
         """Re-parent near nodes (per label) through the new node i when that is cheaper
         and feasible; their subtrees' costs shift by the same amount."""
         s = self.s
-        leave, from_label, sw = self.arrival(tree.cost[i], tree.switches[i], tree.rest[i])
-        length = self.distance(tree.q[i], tree.q[near])
-        new = leave[None, :] + (s.keep_cost * length / s.step)[:, None]  # (C, P)
+        (leave,), (from_label,), (sw,) = self._arrivals(
+            [tree.cost[i].tolist()], [tree.switches[i].tolist()], [bool(tree.rest[i])]
+        )
+        length = self.distance(tree.q[i], tree.q[near]).tolist()
+        # (C, P) the near nodes' costs through i, per label.
+        new = [[c + s.keep_cost * d / s.step for c in leave] for d in length]
         # Only edges that would lower some label's cost are checked. A label a near node
         # was not reached with (no subtree hangs from it) is worth giving it only if that
-        # costs less than switching over to it there, where labels may change.
-        cost = tree.cost[near]
-        gain = new < cost - 1e-12
-        # A label a near node was not reached with (no subtree hangs from it) is worth
-        # giving it only if that costs no more, or has fewer switch-overs, than switching
-        # over to it from its cheapest arrival, where labels may change.
-        m = np.argmin(cost, axis=1)
-        rows = np.arange(len(near))
-        cheapest = cost[rows, m] + np.where(tree.rest[near], s.switch_cost, np.inf)
-        fewer = sw[None, :] < tree.switches[near[rows], m][:, None] + 1
-        gain &= np.isfinite(cost) | (new <= cheapest[:, None] + 1e-12) | fewer
-        worth = np.flatnonzero(gain.any(axis=1))
-        ok = np.zeros((len(near), self.labels), dtype=bool)
-        if len(worth):
-            starts = np.repeat(tree.q[i][None], len(worth), axis=0)
-            ok[worth] = self._edge_labels(starts, tree.q[near[worth]])
-        better = ok & gain
-        for c, lab in zip(*np.nonzero(better), strict=True):
-            n, lab = int(near[c]), int(lab)
-            if tree.is_ancestor(n, lab, i, int(from_label[lab])):
-                continue
-            dcost = float(new[c, lab] - tree.cost[n, lab])
-            dsw = int(sw[lab] - tree.switches[n, lab])
-            if np.isfinite(dcost):
-                tree.shift_subtree(n, lab, dcost, dsw)
-            tree.link(n, lab, i, int(from_label[lab]), float(new[c, lab]), int(sw[lab]))
+        # costs no more, or has fewer switch-overs, than switching over to it from its
+        # cheapest arrival, where labels may change.
+        cost = tree.cost[near].tolist()
+        switches = tree.switches[near].tolist()
+        rests = tree.rest[near].tolist()
+        inf = math.inf
+        gain = []
+        for row, new_row, sws, r in zip(cost, new, switches, rests, strict=True):
+            m = row.index(min(row))
+            cheapest = row[m] + (s.switch_cost if r else inf) + 1e-12
+            fewer = sws[m] + 1
+            gain.append(
+                [
+                    b < c - 1e-12 and (c < inf or b <= cheapest or n < fewer)
+                    for b, c, n in zip(new_row, row, sw, strict=True)
+                ]
+            )
+        worth = [c for c, g in enumerate(gain) if any(g)]
+        if not worth:
+            return
+        starts = np.repeat(tree.q[i][None], len(worth), axis=0)
+        ok = self._edge_labels(starts, tree.q[near[worth]]).tolist()
+        for c, row in zip(worth, ok, strict=True):
+            for lab in range(self.labels):
+                if not (row[lab] and gain[c][lab]):
+                    continue
+                n = int(near[c])
+                if tree.is_ancestor(n, lab, i, from_label[lab]):
+                    continue
+                dcost = new[c][lab] - float(tree.cost[n, lab])
+                dsw = sw[lab] - int(tree.switches[n, lab])
+                if math.isfinite(dcost):
+                    tree.shift_subtree(n, lab, dcost, dsw)
+                tree.link(n, lab, i, from_label[lab], new[c][lab], sw[lab])
