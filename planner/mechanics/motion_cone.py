@@ -84,6 +84,17 @@ _ACTIVE = 0.01
 _REUSE = 2.5
 
 
+# Chart points from which PoseCone._worst reduces pusher by pusher over transposed rows.
+_SMALL = 64
+
+
+def _groups(starts: Array, total: int) -> list[tuple[int, int]]:
+    """[start, end) of each pusher's rows, from the first row of each (stored pusher
+    after pusher)."""
+    first = starts.tolist()
+    return list(zip(first, [*first[1:], total], strict=True))
+
+
 def _unit(v: Array) -> Array:
     return v / np.maximum(np.sqrt((v * v).sum(axis=-1, keepdims=True)), 1e-300)
 
@@ -135,6 +146,13 @@ class Circles:
 
     def points(self, angles: Array) -> Array:
         """(H, K, 3) points at the angles (K,) (or (H, K): per circle) on every circle."""
+        if angles is _ANGLES:
+            # The boundary's samples: their cosines and sines once (the same numbers).
+            return (
+                self.centre[:, None, :]
+                + _COS[None, :, None] * self.axis1[:, None, :]
+                + _SIN[None, :, None] * self.axis2[:, None, :]
+            )
         a = np.broadcast_to(angles, (len(self.face), np.shape(angles)[-1]))
         return (
             self.centre[:, None, :]
@@ -261,11 +279,25 @@ class PoseCone:
         """(C, P) each pusher's smallest slack at chart points y (C, 3): of its faces, and
         the largest of its ends' hemispheres' (the union). Faces and ends are stored
         pusher after pusher, so each is one reduceat."""
-        friction = np.minimum.reduceat(self.slack(y), self.starts, axis=1)
+        if len(y) <= _SMALL:
+            friction = np.minimum.reduceat(self.slack(y), self.starts, axis=1)
+            if not self.must_push:
+                return friction
+            ends = y @ self.approach_chart.T - self.approach_offset
+            return np.minimum(friction, np.maximum.reduceat(ends, self.end_starts, axis=1))
+        # Many points (a pose's boundary): the same numbers, pusher by pusher over the
+        # rows of the transposed slacks, where numpy's reduction is fast (reduceat along
+        # the short axis costs three times as much).
+        yt = y.T
+        slack = self.offsets[:, None] - self.faces @ yt  # (F, C)
+        bounds = _groups(self.starts, len(self.faces))
+        friction = np.stack([slack[a:b].min(axis=0) for a, b in bounds], axis=1)
         if not self.must_push:
             return friction
-        ends = y @ self.approach_chart.T - self.approach_offset
-        return np.minimum(friction, np.maximum.reduceat(ends, self.end_starts, axis=1))
+        ends = self.approach_chart @ yt - self.approach_offset  # (E, C)
+        bounds = _groups(self.end_starts, len(self.approach_chart))
+        pushes = np.stack([ends[a:b].max(axis=0) for a, b in bounds], axis=1)
+        return np.minimum(friction, pushes)
 
     def _planes(self) -> tuple[Array, Array]:
         """Every plane ``a . y = b`` whose circle bounds a set: the faces, then the ends'
