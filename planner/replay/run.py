@@ -131,6 +131,9 @@ class PushReport:
     pressed on it (open loop, the pusher starts at the planned pose: where the object
     rests a little off the plan, it closes the gap while moving along the face). Not slip:
     no load, no friction; its effect on the object is the pose error."""
+    path_margin: PathMargin | None = None
+    """The mechanics' smallest margin between the planned poses, on the path the replay
+    follows (:func:`path_margin`); ``min_margin`` is the same at the planned poses only."""
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -366,6 +369,47 @@ def step_margins(scenario: Scenario, poses: Array, pusher: str) -> float | None:
     return float(min(margins)) if margins else None
 
 
+PATH_SAMPLES = 10
+"""Poses per step at which :func:`path_margin` asks the mechanics (and the step's end)."""
+
+
+@dataclass(frozen=True)
+class PathMargin:
+    """The mechanics' margin along the path the replay moves the object on."""
+
+    margin: float
+    """Smallest friction fraction to spare (negative: the pusher needs more than it has)."""
+    step: int
+    """The step (from 0) where it is smallest."""
+    fraction: float
+    """How far through that step (0 = its planned start pose, 1 = its end)."""
+
+
+def path_margin(
+    scenario: Scenario, poses: Array, pusher: str, samples: int = PATH_SAMPLES
+) -> PathMargin | None:
+    """The mechanics' margin between the planned poses: the replay (and a robot following
+    the plan) moves the object linearly in (x, z, theta) from ``poses[j]`` to
+    ``poses[j+1]``, so every pose ``poses[j] + s (poses[j+1] - poses[j])``, s in [0, 1],
+    is pushed with the step's motion. The planner checks s = 0 only; a step that turns
+    the object turns the pusher's face against the finger friction (fixed in the gripper
+    frame), and the friction it needs changes along the step: by 0.07 of the normal
+    force over one 1.8 deg step of the low-friction square (pusher friction 0.2)."""
+    from planner.mechanics.stable_push import StablePushModel
+
+    model = StablePushModel(scenario)
+    i = model.names.index(pusher)
+    poses = np.asarray(poses, dtype=float)
+    best: PathMargin | None = None
+    for j in range(len(poses) - 1):
+        dq = poses[j + 1] - poses[j]
+        for s in np.linspace(0.0, 1.0, samples + 1):
+            m = float(model.check(poses[j] + s * dq, dq).pushers[i].margin)
+            if best is None or m < best.margin:
+                best = PathMargin(m, j, float(s))
+    return best
+
+
 def _smooth(u: float) -> float:
     """Half-cosine from 0 to 1 over u in [0, 1]: starts and ends at rest."""
     u = min(max(u, 0.0), 1.0)
@@ -562,6 +606,7 @@ def _replay_push(
         max_error=max_err,
         max_slip_m=max_slip,
         min_margin=step_margins(scenario, push.poses, push.pusher) if margins else None,
+        path_margin=path_margin(scenario, push.poses, push.pusher) if margins else None,
         mean_wrench=tuple(float(v) for v in wrench_sum / max(n_samples, 1)),
         friction_ratio=abs(ft_sum) / fn_sum if fn_sum > 0 else None,
         grasp_kept=grasp_kept,
@@ -571,11 +616,35 @@ def _replay_push(
     )
 
 
+def _between_poses(pm: PathMargin) -> str:
+    """What the mechanics say of a push between its planned poses, in words."""
+    where = (
+        f"at the end of step {pm.step + 1}"
+        if pm.fraction >= 1.0
+        else f"{pm.fraction:.0%} through step {pm.step + 1}"
+    )
+    if pm.margin < 0:
+        return (
+            "leaves its friction cone between the planned poses in the plan's own mechanics "
+            f"(margin {pm.margin:.1%} {where})"
+        )
+    return f"spares only {pm.margin:.1%} of its friction between the planned poses ({where})"
+
+
 def _verdict(
     cfg: ReplaySettings, plan: Plan, reports: list[PushReport], holds: list[HoldReport]
 ) -> tuple[bool, str, str, float | None]:
     """(passed, verdict, reason, smallest friction margin) of a replay."""
-    failed = [f"push {r.index + 1} ({r.pusher}): {r.reason}" for r in reports if not r.passed]
+    failed = [
+        f"push {r.index + 1} ({r.pusher}): {r.reason}"
+        + (
+            f" (the pusher {_between_poses(r.path_margin)})"
+            if r.path_margin is not None and r.path_margin.margin < 0
+            else ""
+        )
+        for r in reports
+        if not r.passed
+    ]
     failed += [f"{h.where} ({h.pusher} withdrawn): {h.reason}" for h in holds if not h.passed]
     if len(reports) < len(plan.pushes) and not failed:
         failed.append(f"only {len(reports)} of {len(plan.pushes)} pushes replayed")
@@ -594,6 +663,11 @@ def _verdict(
             f"push {worst.index + 1} ({worst.pusher}) spares only "
             f"{min_margin:.1%} of its friction (< {cfg.marginal_margin:.0%})"
         )
+    warnings += [
+        f"push {r.index + 1} ({r.pusher}) {_between_poses(r.path_margin)}"
+        for r in reports
+        if r.path_margin is not None and r.path_margin.margin < cfg.marginal_margin
+    ]
     warnings += [
         f"the grasp at {h.where} spares only {h.hold_margin:.1%} of its friction "
         f"(< {cfg.marginal_margin:.0%})"

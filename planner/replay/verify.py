@@ -59,6 +59,8 @@ def format_report(report) -> str:
     for p in report.pushes:
         e, x = p.end_error, p.max_error
         margin = "-" if p.min_margin is None else f"{p.min_margin:.0%}"
+        if p.path_margin is not None:
+            margin += f" ({p.path_margin.margin:.0%} between poses)"
         lines.append(
             f"  push {p.index + 1}: {p.pusher:>14s} {p.steps:3d} steps  "
             f"end error {e['position_m'] * 1e3:6.3f} mm {math.degrees(e['angle_rad']):6.3f} deg  "
