@@ -95,7 +95,7 @@ def test_a_turning_step_leaves_the_cone_between_the_planned_poses():
     assert push.path_margin.margin == pytest.approx(margin(at_end, mu), abs=0.03)
     assert (push.path_margin.step, push.path_margin.fraction) == (0, 1.0)
     assert r.verdict in ("marginal", "failed")
-    assert "leaves its friction cone between the planned poses" in r.reason
+    assert "friction cone between the planned poses" in r.reason
     assert r.to_dict()["pushes"][0]["path_margin"]["margin"] < 0
 
 

@@ -31,6 +31,17 @@ and physical numbers only, so that the replay is an independent check.
   second, which a low-friction pusher (0.2) showed as slip creeping at ~0.1 mm/s while its
   force stayed at a fifth of its friction cone. The Y joint gives that direction the
   pusher's mobility (1/PUSHER_MASS), which makes the block regular and moves nothing.
+- The pusher's spheres are the scenario's pusher points (its ``points``, 5 by default):
+  a rigid line's wrench set is the sum of its end cones, so any count from 2 spans it.
+  Inside that set the share of each sphere is indeterminate; MuJoCo puts the least
+  loaded ones at their limit and the rest below, which moves nothing (one sticking
+  sphere holds the rigid pusher). Slip accrues only when the total T/N is at the cone
+  (and from the friction rows' velocity lag, about 8 um per speed ramp of a face point
+  moving at 16 mm/s). The verdict of a push that is clearly inside or outside the cone
+  does not depend on the count or the timestep; the slip of one that leaves the cone
+  for part of a step does (MuJoCo's soft sliding contact pushes the pusher off), which is
+  why the replay also reports the mechanics' margin between the planned poses
+  (:func:`planner.replay.run.path_margin`). Numbers: docs/DESIGN.md §5.
 - All contacts are explicit pairs carrying the scenario's friction; geoms collide with
   nothing else.
 """

@@ -624,9 +624,12 @@ def _between_poses(pm: PathMargin) -> str:
         else f"{pm.fraction:.0%} through step {pm.step + 1}"
     )
     if pm.margin < 0:
+        # -1: the wrench needed is outside the cone whatever the friction (its line of
+        # action passes beyond the pusher's ends).
+        detail = "no friction would do" if pm.margin <= -1 + 1e-9 else f"margin {pm.margin:.1%}"
         return (
-            "leaves its friction cone between the planned poses in the plan's own mechanics "
-            f"(margin {pm.margin:.1%} {where})"
+            "leaves its (generalized) friction cone between the planned poses in the plan's "
+            f"own mechanics ({detail} {where})"
         )
     return f"spares only {pm.margin:.1%} of its friction between the planned poses ({where})"
 
