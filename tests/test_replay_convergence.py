@@ -16,12 +16,15 @@ through the poses between the planned ones, and reports the mechanics' margin th
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from planner.mechanics import geometry
 from planner.mechanics.contacts import disc_points
 from planner.replay import ReplaySettings, replay_plan
+from planner.replay.run import _verdict
 from tests.test_replay import (
     GRIP,
     LOW,
@@ -81,6 +84,11 @@ def margin(needs: float, mu: float) -> float:
     return 1 - needs / mu if needs <= mu else -(1 - mu / needs)
 
 
+def turning_plan(scenario, q0, dq):
+    """One step of the left pusher from q0 by dq."""
+    return straight_plan(scenario, "left", q0 + dq, 1)
+
+
 def test_a_turning_step_leaves_the_cone_between_the_planned_poses():
     # One step: 0.65 mm right, 0.25 mm down, -2.9 deg, from the start (pusher friction 0.2).
     scenario = previous_builtin(LOW)
@@ -89,14 +97,17 @@ def test_a_turning_step_leaves_the_cone_between_the_planned_poses():
     q0 = np.asarray(scenario.start, dtype=float)
     at_start, at_end = (finger_friction_needs(scenario, q0 + s * dq, dq) for s in (0.0, 1.0))
     assert at_start < 0.8 * mu < 1.1 * mu < at_end  # 0.143 and 0.249
-    r = replay_plan(straight_plan(scenario, "left", q0 + dq, 1), NO_RELEASE)
+    r = replay_plan(turning_plan(scenario, q0, dq), NO_RELEASE)
     (push,) = r.pushes
     assert push.min_margin == pytest.approx(margin(at_start, mu), abs=0.03)
     assert push.path_margin.margin == pytest.approx(margin(at_end, mu), abs=0.03)
     assert (push.path_margin.step, push.path_margin.fraction) == (0, 1.0)
-    assert r.verdict in ("marginal", "failed")
-    assert "friction cone between the planned poses" in r.reason
     assert r.to_dict()["pushes"][0]["path_margin"]["margin"] < 0
+    # A push that fails says where the plan's own mechanics leave the cone.
+    failed = replace(push, passed=False, reason="pusher slipped 0.062 mm (limit 0.050)")
+    _, verdict, reason, _ = _verdict(NO_RELEASE, turning_plan(scenario, q0, dq), [failed], [])
+    assert verdict == "failed"
+    assert "friction cone between the planned poses" in reason and "end of step 1" in reason
 
 
 def test_a_straight_push_has_the_same_margin_between_the_poses():

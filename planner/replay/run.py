@@ -133,7 +133,10 @@ class PushReport:
     no load, no friction; its effect on the object is the pose error."""
     path_margin: PathMargin | None = None
     """The mechanics' smallest margin between the planned poses, on the path the replay
-    follows (:func:`path_margin`); ``min_margin`` is the same at the planned poses only."""
+    follows (:func:`path_margin`); ``min_margin`` is the same at the planned poses only.
+    Reported, and named in the reason of a failing push, not judged: where the mechanics
+    put the pusher outside its cone between the poses the object leaves the planned
+    motion, and the replay measures by how much."""
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -631,7 +634,7 @@ def _between_poses(pm: PathMargin) -> str:
             "leaves its (generalized) friction cone between the planned poses in the plan's "
             f"own mechanics ({detail} {where})"
         )
-    return f"spares only {pm.margin:.1%} of its friction between the planned poses ({where})"
+    return f"spares {pm.margin:.1%} of its friction between the planned poses ({where})"
 
 
 def _verdict(
@@ -642,7 +645,9 @@ def _verdict(
         f"push {r.index + 1} ({r.pusher}): {r.reason}"
         + (
             f" (the pusher {_between_poses(r.path_margin)})"
-            if r.path_margin is not None and r.path_margin.margin < 0
+            if r.path_margin is not None
+            and r.path_margin.margin < 0
+            and (r.min_margin is None or r.min_margin >= 0)
             else ""
         )
         for r in reports
@@ -666,11 +671,6 @@ def _verdict(
             f"push {worst.index + 1} ({worst.pusher}) spares only "
             f"{min_margin:.1%} of its friction (< {cfg.marginal_margin:.0%})"
         )
-    warnings += [
-        f"push {r.index + 1} ({r.pusher}) {_between_poses(r.path_margin)}"
-        for r in reports
-        if r.path_margin is not None and r.path_margin.margin < cfg.marginal_margin
-    ]
     warnings += [
         f"the grasp at {h.where} spares only {h.hold_margin:.1%} of its friction "
         f"(< {cfg.marginal_margin:.0%})"
