@@ -1,0 +1,105 @@
+"""Two (or more) source trees side by side on the random goals, goal by goal.
+
+    git archive <commit> | tar -x -C /tmp/before        # a snapshot of each tree
+    .venv/bin/python benchmarks/bench_side_by_side.py /tmp/before /tmp/after \
+        [--goals 50] [--only NAME ...]
+
+One long-lived worker process per tree (``PYTHONPATH`` and the working directory set to
+the tree, so it plans with that tree's code), one plan at a time: goal k of each scenario
+is planned by every tree in turn (the order alternating from goal to goal), so every tree
+sees the same machine load, which on a shared machine varies more from minute to minute
+than the trees differ. Each goal is planned as ``prepush bench --random`` plans it
+(:func:`planner.bench_random.run_random_trial`: seed k, 5 s budget, until the first plan,
+re-checked step by step). Printed per scenario and tree: goals planned, first-plan time
+median and 95th percentile, processor time median and p95, switch-overs and tree size
+medians; then, last tree against the first, the median of the per-goal processor-time
+ratios and the ratio of the medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+WORKER = """
+import sys
+from planner.bench import load_models
+from planner.bench_random import random_goals, run_random_trial
+cache = {}
+for line in sys.stdin:
+    name, k, count = line.split()
+    if name not in cache:
+        (sc, model), = load_models([name])
+        cache[name] = (sc, model, random_goals(sc, int(count), seed=0))
+    sc, model, goals = cache[name]
+    t, _ = run_random_trial(sc, model, int(k), goals[int(k)], None, 5.0)
+    sw = -1 if t.switch_overs is None else t.switch_overs
+    print(t.cpu_s, t.time_s, int(t.planned), sw, t.tree_size, flush=True)
+"""
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("trees", nargs="+", help="source trees (each with planner/ inside)")
+    parser.add_argument("--goals", type=int, default=50)
+    parser.add_argument("--only", nargs="+", default=None, help="built-in scenario names")
+    args = parser.parse_args()
+    trees = [str(Path(t).resolve()) for t in args.trees]
+    if args.only is None:
+        sys.path.insert(0, trees[-1])
+        from planner.scenario import builtin_names
+
+        args.only = builtin_names()
+    workers = [
+        subprocess.Popen(
+            [sys.executable, "-c", WORKER],
+            cwd=t,
+            env={**os.environ, "PYTHONPATH": t},
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for t in trees
+    ]
+    for name in args.only:
+        rows: list[list[list[float]]] = [[] for _ in trees]
+        for k in range(args.goals):
+            order = range(len(trees)) if k % 2 == 0 else reversed(range(len(trees)))
+            for i in order:
+                workers[i].stdin.write(f"{name} {k} {args.goals}\n")  # type: ignore[union-attr]
+                workers[i].stdin.flush()  # type: ignore[union-attr]
+                line = workers[i].stdout.readline()  # type: ignore[union-attr]
+                rows[i].append([float(x) for x in line.split()])
+        for tree, r in zip(trees, rows, strict=True):
+            a = np.array(r)
+            cpu, first = a[:, 0] * 1e3, a[:, 1] * 1e3
+            print(
+                f"{name:34s} {Path(tree).name:14s} planned {int(a[:, 2].sum())}/{len(a)}"
+                f"  first med {statistics.median(first):6.1f}"
+                f" p95 {np.percentile(first, 95):6.0f} ms"
+                f"  cpu med {statistics.median(cpu):6.1f} p95 {np.percentile(cpu, 95):6.0f} ms"
+                f"  switch-overs med {statistics.median(a[:, 3]):g}"
+                f"  nodes med {statistics.median(a[:, 4]):g}"
+            )
+        a, b = np.array(rows[0]), np.array(rows[-1])
+        print(
+            f"{'':34s} last / first: per-goal cpu ratio median "
+            f"{statistics.median(b[:, 0] / a[:, 0]):.3f}, cpu medians "
+            f"{statistics.median(b[:, 0]) / statistics.median(a[:, 0]):.3f}, first-plan medians "
+            f"{statistics.median(b[:, 1]) / statistics.median(a[:, 1]):.3f}",
+            flush=True,
+        )
+    for w in workers:
+        w.stdin.close()  # type: ignore[union-attr]
+        w.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
