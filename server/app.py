@@ -33,6 +33,7 @@ from planner.plan import Plan
 from planner.scenario import ScenarioError, ScenarioSpec, builtin_names
 from server.batches import router as batches_router
 from server.jobs import JobStore
+from server.loop_lag import LoopLag
 from server.models import (
     FINAL_STATUSES,
     Batch,
@@ -360,7 +361,18 @@ def _api_router() -> APIRouter:
     # ------------------------------------------------------------------ misc
 
     @api.get("/health", response_model=Health, tags=["server"])
-    async def health(request: Request) -> dict[str, Any]:
+    async def health(
+        request: Request,
+        lag_since: Annotated[
+            int | None,
+            Query(
+                ge=0,
+                le=2**53,
+                description="A `loop.tick` from an earlier answer: `loop.worst_since_ms` is "
+                "then the worst event-loop lag since that tick.",
+            ),
+        ] = None,
+    ) -> dict[str, Any]:
         jobs = manager(request)
         try:
             version = metadata.version("prepush")
@@ -373,6 +385,7 @@ def _api_router() -> APIRouter:
             "db_bytes": jobs.store.size_bytes(),
             "limits": request.app.state.limits,
             "retention": request.app.state.retention,
+            "loop": request.app.state.loop_lag.report(lag_since),
             **jobs.stats(),
         }
 
@@ -806,6 +819,8 @@ def create_app(
         await jobs.start()
         app.state.jobs = jobs
         retention = asyncio.create_task(_retain(app), name="prepush-retention")
+        app.state.loop_lag = LoopLag()
+        probe = asyncio.create_task(app.state.loop_lag.run(), name="prepush-loop-lag")
         if jobs.recovered["interrupted"] or jobs.recovered["requeued"]:
             log.warning(
                 "job store %s: %d interrupted job(s) marked, %d queued job(s) re-queued",
@@ -821,9 +836,10 @@ def create_app(
             else:
                 yield
         finally:
-            retention.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await retention
+            for task in (retention, probe):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
             app.state.streams.close_all()
             await jobs.stop()
             store.close()

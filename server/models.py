@@ -442,6 +442,16 @@ class Batch(BaseModel):
     summary: BatchSummary
 
 
+class LoopLagReport(BaseModel):
+    tick: int = Field(description="Probe wake-ups so far; pass one back as `lag_since`.")
+    tick_ms: float
+    worst_ms: float = Field(description="The largest lag since the server started, ms.")
+    worst_since_ms: float | None = Field(
+        description="With `lag_since`: the largest lag after that tick, ms (null "
+        "without it, or when the record no longer reaches back that far)."
+    )
+
+
 class Health(BaseModel):
     status: Literal["ok"]
     version: str
@@ -456,6 +466,10 @@ class Health(BaseModel):
     retention: dict[str, float | int | None] = Field(
         description="keep_days (finished jobs older are deleted) and max_jobs (the oldest "
         "finished ones beyond are deleted); null: kept."
+    )
+    loop: LoopLagReport = Field(
+        description="How late the server's event loop has woken (a probe sleeping "
+        "`tick_ms`): a request blocking the loop shows here as a lag of its length."
     )
 
 

@@ -49,13 +49,6 @@ def spec() -> dict:
     return load_scenario(QUICK).spec.model_dump(mode="json")
 
 
-def health_ms(url: str) -> float:
-    t0 = time.perf_counter()
-    r = httpx.get(f"{url}/api/health", timeout=30)
-    assert r.status_code == 200
-    return (time.perf_counter() - t0) * 1e3
-
-
 # ----------------------------------------------------------------------------- 1. crash
 
 
@@ -100,8 +93,10 @@ def circle(n: int, r: float = 0.02) -> list[list[float]]:
 
 def test_large_profiles_do_not_stall_the_server(server, api):
     """The 2,500- and 4,000-vertex profiles of the issue (10 s and 30 s on the loop) and a
-    40,000-vertex one near the body limit: refused by the cap, and /api/health answers in
-    < 1 s while they are in flight."""
+    40,000-vertex one near the body limit: refused by the cap, and the server's event loop
+    never lags by a second while they are in flight (its own probe, ``/api/health``'s
+    ``loop``: the client's timings would also count this machine's load). /api/health
+    answers throughout."""
     bodies = []
     for n in (2500, 4000, 40_000):
         doc = spec()
@@ -115,19 +110,53 @@ def test_large_profiles_do_not_stall_the_server(server, api):
                 for path in ("/api/check", "/api/plans"):
                     answers.append(c.post(path, content=json.dumps(body), headers=JSON))
 
+    def loop_report(**params) -> dict:
+        r = httpx.get(f"{server.url}/api/health", params=params, timeout=60)
+        assert r.status_code == 200, r.text
+        return r.json()["loop"]
+
+    bad = httpx.get(f"{server.url}/api/health", params={"lag_since": -1}, timeout=60)
+    assert bad.status_code == 422 and "lag_since" in bad.text, bad.text
+    tick = loop_report()["tick"]
     sender = threading.Thread(target=send)
     sender.start()
-    latencies = []
     while sender.is_alive():
-        latencies.append(health_ms(server.url))
+        loop_report()
         time.sleep(0.02)
     sender.join()
-    latencies.append(health_ms(server.url))
-    assert max(latencies) < 1000, latencies
+    time.sleep(0.2)  # a few probe ticks: a stall at the very end is recorded too
+    loop = loop_report(lag_since=tick)
+    assert loop["tick"] > tick
+    assert loop["worst_since_ms"] is not None and loop["worst_since_ms"] < 1000, loop
     for r in answers:
         assert r.status_code in (413, 422), r.text
         if r.status_code == 422:
             assert "at most 1000" in fields(r)["scenario.object.profile"]
+
+
+def test_the_loop_probe_sees_a_stall():
+    """The probe reports a loop blocked for 0.3 s as a lag of about 0.3 s, since the tick
+    before it, and nothing since a later tick."""
+    import asyncio
+
+    from server.loop_lag import LoopLag
+
+    async def scenario() -> tuple[dict, dict, dict]:
+        lag = LoopLag(tick_s=0.01)
+        probe = asyncio.create_task(lag.run())
+        await asyncio.sleep(0.05)
+        before = lag.report()["tick"]
+        time.sleep(0.3)  # blocks the loop, as a parse on it would
+        await asyncio.sleep(0.05)
+        after = lag.report()["tick"]
+        await asyncio.sleep(0.05)
+        probe.cancel()
+        return lag.report(before), lag.report(after), lag.report()
+
+    stalled, later, plain = asyncio.run(scenario())
+    assert 250 <= stalled["worst_since_ms"] < 1000
+    assert later["worst_since_ms"] < 250
+    assert plain["worst_since_ms"] is None and plain["worst_ms"] >= 250
 
 
 JSON = {"content-type": "application/json"}

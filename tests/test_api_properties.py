@@ -1,14 +1,14 @@
 """Property tests against a real server: random finite and non-finite numbers, long strings
 and large arrays put in place of every field of /api/check, /api/plans and /api/batches.
 Each answer is a 2xx or a 4xx in the error shape whose fields name the one changed, and
-/api/health answers in < 1 s during and after. Bounded: a fixed number of examples."""
+the server's event loop never lags by 1 s meanwhile (its own probe, /api/health's
+``loop``). Bounded: a fixed number of examples."""
 
 from __future__ import annotations
 
 import copy
 import json
 import math
-import threading
 import time
 
 import httpx
@@ -32,23 +32,24 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def probe(server):
-    """Health latencies (ms) measured every 50 ms while the module's tests run."""
-    latencies: list[float] = []
-    stop = threading.Event()
+    """The server's event-loop tick when the module starts (``/api/health``'s ``loop``):
+    :func:`loop_lag_since` gives the worst lag since then."""
+    return health(server)["loop"]["tick"]
 
-    def run() -> None:
-        with httpx.Client(base_url=server.url, timeout=30) as c:
-            while not stop.is_set():
-                t0 = time.perf_counter()
-                assert c.get("/api/health").status_code == 200
-                latencies.append((time.perf_counter() - t0) * 1e3)
-                stop.wait(0.05)
 
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    yield latencies
-    stop.set()
-    thread.join(10)
+def health(server, **params) -> dict:
+    r = httpx.get(f"{server.url}/api/health", params=params, timeout=30)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def loop_lag_since(server, tick: int) -> float:
+    """The server's own worst event-loop lag since ``tick``, ms (not this client's timings,
+    which a loaded machine inflates)."""
+    time.sleep(0.2)  # a few probe ticks: a stall just ended is recorded
+    worst = health(server, lag_since=tick)["loop"]["worst_since_ms"]
+    assert worst is not None
+    return worst
 
 
 def _inline() -> dict:
@@ -170,7 +171,7 @@ def check(server, route: str, path: str, value) -> None:
             assert r.status_code in (400, 413), (r.status_code, payload)
 
 
-STALL_MS = 3000.0
+STALL_MS = 1000.0
 
 SETTINGS = settings(
     max_examples=EXAMPLES,
@@ -189,10 +190,6 @@ def test_every_field_of_every_body(server, probe, route):
         check(server, route, path, value)
 
     run()
-    t0 = time.perf_counter()
-    assert httpx.get(f"{server.url}/api/health", timeout=10).status_code == 200
-    assert (time.perf_counter() - t0) < 1.0
     # Work done on the event loop (planning, cdd, a big validation) stalls it for seconds;
-    # a 2-core machine under a load average of 4 to 20 adds scheduling gaps of up to ~1.5 s
-    # (seen in full-suite runs), so the bound sits above that.
-    assert probe and max(probe) < STALL_MS, max(probe)
+    # the server's probe sees that, and not this machine's load on the client's side.
+    assert loop_lag_since(server, probe) < STALL_MS
