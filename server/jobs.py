@@ -35,6 +35,17 @@ from planner.scenario import merge_changes
 
 SCHEMA_VERSION = 3
 
+
+def scenario_doc(base: str, changes: dict[str, Any]) -> str:
+    """A job's scenario document (JSON text): the stored ``base`` with its ``changes``
+    (a batch row's or sweep cell's overrides, :func:`planner.scenario.merge_changes`)."""
+    if not changes:
+        return base
+    doc = json.loads(base)
+    merge_changes(doc, changes)
+    return json.dumps(doc, separators=(",", ":"))
+
+
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS jobs (
@@ -332,12 +343,7 @@ class JobStore:
             ).fetchone()
         if row is None:
             return None
-        changes = json.loads(row[1] or "{}")
-        if not changes:
-            return row[0]
-        doc = json.loads(row[0])
-        merge_changes(doc, changes)
-        return json.dumps(doc, separators=(",", ":"))
+        return scenario_doc(row[0], json.loads(row[1] or "{}"))
 
     def plan_json(self, job_id: str) -> str | None:
         """The plan document (JSON text) with its scenario, None before there is one."""

@@ -24,7 +24,6 @@ import io
 import math
 import os
 import threading
-import weakref
 
 import numpy as np
 import viser
@@ -54,7 +53,8 @@ REPLAY_WAIT_S = 20.0
 """s: the longest an API request waits for a slot before it is refused."""
 RETRY_AFTER_S = 2
 """s: the Retry-After a refused request gets (a replay takes about a second to build)."""
-_BUILDING = threading.BoundedSemaphore(REPLAY_SLOTS)
+POLL_S = 0.05
+"""s: how often a waiting API request looks for a free slot (no thread waits for one)."""
 
 
 class ReplayBusy(RuntimeError):
@@ -66,75 +66,85 @@ class ReplayBusy(RuntimeError):
 
 
 class ReplayGate:
-    """The API's way to a replay build: ``slots`` builds at once, ``queue`` requests waiting
-    for one (on the event loop), each for at most ``wait_s``. One state per event loop."""
+    """The one bound on replay builds: ``slots`` at once, whoever builds (the API, the
+    scene's export, the CLI), and for the API ``queue`` requests waiting for a slot on the
+    event loop, each for at most ``wait_s``."""
 
     def __init__(self, slots: int, queue: int, wait_s: float):
         self.slots, self.queue, self.wait_s = slots, queue, wait_s
-        self._loops: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+        self._free = threading.BoundedSemaphore(slots)
+        self._lock = threading.Lock()
+        self._waiting = 0
 
-    def _state(self) -> dict:
-        loop = asyncio.get_running_loop()
-        state = self._loops.get(loop)
-        if state is None:
-            state = {"free": asyncio.Semaphore(self.slots), "waiting": 0}
-            self._loops[loop] = state
-        return state
+    def _busy(self) -> str:
+        return f"the replay builder is busy ({self.slots} at once)"
+
+    def take_now(self) -> contextlib.ExitStack:
+        """A slot now, held until the returned stack is closed (``with``); raises
+        :class:`ReplayBusy` when none is free."""
+        if not self._free.acquire(blocking=False):
+            raise ReplayBusy(self._busy())
+        held = contextlib.ExitStack()
+        held.callback(self._free.release)
+        return held
+
+    @contextlib.contextmanager
+    def wait(self):
+        """Hold a slot, waiting in this thread for one (the CLI: one build at a time)."""
+        with self._free:
+            yield
 
     @contextlib.asynccontextmanager
     async def slot(self):
-        """Hold one slot; raises :class:`ReplayBusy` when the queue is full or the wait
-        ends first."""
-        state = self._state()
-        free: asyncio.Semaphore = state["free"]
-        if not free.locked():
-            await free.acquire()  # a free slot: taken without yielding to another request
-        else:
-            if state["waiting"] >= self.queue:
-                raise ReplayBusy(
-                    f"the replay builder is busy ({self.slots} at once, {state['waiting']} "
-                    f"waiting, at most {self.queue}): try again shortly"
-                )
-            state["waiting"] += 1
+        """Hold a slot, waiting on the event loop for one; raises :class:`ReplayBusy` when
+        the queue is full or the wait ends first."""
+        if not self._free.acquire(blocking=False):
+            with self._lock:
+                if self._waiting >= self.queue:
+                    raise ReplayBusy(
+                        f"{self._busy()[:-1]}, {self._waiting} waiting, at most "
+                        f"{self.queue}): try again shortly"
+                    )
+                self._waiting += 1
             try:
-                await asyncio.wait_for(free.acquire(), self.wait_s)
-            except TimeoutError:
-                raise ReplayBusy(
-                    f"no replay slot came free within {self.wait_s:g} s: try again shortly"
-                ) from None
+                deadline = asyncio.get_running_loop().time() + self.wait_s
+                while not self._free.acquire(blocking=False):
+                    if asyncio.get_running_loop().time() >= deadline:
+                        raise ReplayBusy(
+                            f"no replay slot came free within {self.wait_s:g} s: try again shortly"
+                        )
+                    await asyncio.sleep(POLL_S)
             finally:
-                state["waiting"] -= 1
+                with self._lock:
+                    self._waiting -= 1
         try:
             yield
         finally:
-            free.release()
+            self._free.release()
 
 
-API_GATE = ReplayGate(REPLAY_SLOTS, REPLAY_QUEUE, REPLAY_WAIT_S)
+GATE = ReplayGate(REPLAY_SLOTS, REPLAY_QUEUE, REPLAY_WAIT_S)
+"""The process's replay builds."""
 
 
 async def replay_html_async(plan: Plan, gate: ReplayGate | None = None) -> str:
-    """:func:`replay_html` in a worker thread once ``gate`` (the API's) gives a slot;
+    """:func:`replay_html` in a worker thread once ``gate`` (the process's) gives a slot;
     raises :class:`ReplayBusy` when it does not."""
-    async with (gate or API_GATE).slot():
-        return await asyncio.to_thread(replay_html, plan)
+    async with (gate or GATE).slot():
+        return await asyncio.to_thread(replay_html, plan, slot_held=True)
 
 
 def build_slot_now() -> contextlib.ExitStack:
     """One of the process's ``REPLAY_SLOTS`` build slots, taken now (the scene's export:
     a click gets a slot or a "busy" at once, and no thread waits); hold it with ``with``
     around :func:`replay_html` with ``slot_held=True``. Raises :class:`ReplayBusy`."""
-    if not _BUILDING.acquire(blocking=False):
-        raise ReplayBusy(f"the replay builder is busy ({REPLAY_SLOTS} at once)")
-    held = contextlib.ExitStack()
-    held.callback(_BUILDING.release)
-    return held
+    return GATE.take_now()
 
 
 def replay_html(plan: Plan, steps_per_s: float = STEPS_PER_S, *, slot_held: bool = False) -> str:
     """The HTML document replaying ``plan`` (found or not: then the start and the goal).
     It waits for a build slot unless the caller holds one (``slot_held``)."""
-    with contextlib.nullcontext() if slot_held else _BUILDING:
+    with contextlib.nullcontext() if slot_held else GATE.wait():
         return _build(plan, steps_per_s)
 
 

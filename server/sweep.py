@@ -459,7 +459,7 @@ def run_sweep(
     import secrets
     import time
 
-    from planner.scenario import merge_changes
+    from server.jobs import scenario_doc
     from server.models import prepare_rows
 
     items = sweep.items()
@@ -485,11 +485,9 @@ def run_sweep(
     done: queue.Queue = queue.Queue()
     token = secrets.token_hex(4)
     for i, _item, prep in todo:
-        doc = json.loads(prep["base"])
-        merge_changes(doc, prep["changes"])
         engine.submit(
             f"sweep-{token}-{i}",
-            json.dumps(doc, separators=(",", ":")),
+            scenario_doc(prep["base"], prep["changes"]),
             {},
             on_event=_ignore,
             on_done=lambda outcome, i=i: done.put((i, outcome)),
