@@ -17,6 +17,7 @@ import pytest
 from scene_support import (
     choose,
     drawn,
+    gui_input,
     mismatches,
     open_page,
     scene_fixture,
@@ -52,14 +53,21 @@ def test_open_pages_draw_what_the_server_holds(browser, low_friction_scene):
     nodes = assert_pages_match(server, [editor, watcher])
     assert "/object/body" in nodes and "/object/pushers/2/body" in nodes
 
-    def edit(action) -> dict:
+    def edit(action, label: str | None = None) -> dict:
         job = state(server)["job"]
         action()
-        return settled(server, job)
+        try:
+            return settled(server, job)
+        except AssertionError as exc:  # what the page showed: a lost draft, a refusal?
+            if label is None:
+                raise
+            box = gui_input(editor, label).input_value()
+            notes = editor.locator(".prepush-slider-note").all_inner_texts()
+            raise AssertionError(f"{exc}; {label!r} box shows {box!r}, notes {notes}") from None
 
     # 1. The bottom pusher without friction: played plans leave the object elsewhere,
     #    the rebuilt scene puts it back at the start pose (the identity).
-    st = edit(lambda: type_into(editor, "μ bottom", "0"))
+    st = edit(lambda: type_into(editor, "μ bottom", "0"), "μ bottom")
     assert [p["friction"] for p in st["scenario"]["pushers"]][2] == 0.0
     nodes = assert_pages_match(server, [editor, watcher])
     assert np.allclose(nodes["/object/body"]["position"], 0.0)
@@ -72,7 +80,7 @@ def test_open_pages_draw_what_the_server_holds(browser, low_friction_scene):
     # 3. The bottom pusher moved along the boundary to another edge and back.
     choose(editor, "Edit pusher", "bottom")
     for mm in ("240", "50"):
-        edit(lambda mm=mm: type_into(editor, "Along boundary (mm)", mm))
+        edit(lambda mm=mm: type_into(editor, "Along boundary (mm)", mm), "Along boundary (mm)")
         assert_pages_match(server, [editor, watcher])
 
     # 4. A pusher added.
