@@ -123,3 +123,40 @@ def test_a_sliders_number_box_shows_the_value_in_use_on_every_page(browser, fiel
     assert editor.get_by_text(re.compile("is in use")).count() == 0  # the note went
     editor.close()
     watcher.close()
+
+
+def test_a_draft_stays_in_its_page_until_committed(browser, fields_scene):
+    """What one page types is its own until Enter: the other page keeps showing the value
+    in use (viser shares a text box's value with every page, so it showed each keystroke),
+    and a refusal in another group, which writes the values in use back, leaves the draft
+    alone. Enter then uses it on both pages."""
+    server = fields_scene
+    st = settled(server, state(server)["job"] - 1)
+    url = server.url + "/scene/"
+    editor, watcher = open_page(browser, url, 1280, 800), open_page(browser, url, 1280, 800)
+    used = f"{st['scenario']['mass'] * 1e3:g}"
+    for page in (editor, watcher):
+        box_shows(page, LABEL, used)
+
+    box = gui_input(editor, LABEL)
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially("150", delay=100)
+    editor.wait_for_timeout(1000)  # long past viser's 50 ms send interval
+    assert gui_input(watcher, LABEL).input_value() == used
+    assert state(server)["scenario"]["mass"] == st["scenario"]["mass"]
+
+    goal_x = gui_input(watcher, "Goal x (mm)").input_value()
+    type_into(watcher, "Goal x (mm)", "abc")
+    for page in (editor, watcher):
+        says(page, r"change refused.*Goal x \(mm\).*'abc' is not a number")
+        box_shows(page, "Goal x (mm)", goal_x)
+    assert box.input_value() == "150"  # the editor's draft survived the write-back
+
+    box.press("Enter")
+    planned = settled(server, st["job"])
+    assert planned["scenario"]["mass"] == pytest.approx(0.150)
+    for page in (editor, watcher):
+        box_shows(page, LABEL, "150")
+    editor.close()
+    watcher.close()

@@ -1,9 +1,13 @@
 // prepush: a scene field's typed text is committed on Enter and when the box loses focus.
-// Each numeric field (server/scene_fields.py) sits in a viser form; submitting the form
-// sends the drafts to the server, which parses them and writes back the value in use.
-// Viser's message sender keeps only the newest message per 50 ms, so the submit waits
-// 80 ms: a last keystroke's update still held back goes out first (the submit would
-// otherwise replace it, and the server would commit an older draft).
+// Each numeric field (server/scene_fields.py) sits in a viser form. Its keystrokes are a
+// draft the page keeps to itself: viser would send each one to the server, which shares a
+// text box's value with every open page, so the others showed what someone was half-way
+// through typing, and a refusal that reset the boxes wiped drafts in other groups. On
+// commit the form's drafts are handed to viser (one update each) and the form submitted;
+// the server parses them and writes back the value in use. Viser's message sender keeps
+// only the newest message per 50 ms, so the submit waits 80 ms: an update still held back
+// goes out first (the submit would otherwise overtake it, and the server would commit the
+// value in use instead of the draft).
 //
 // A slider's own number box (viser's NumberInput beside the track) sent every keystroke
 // that parsed ("0" of "0.7" went to the server and re-planned), emptied itself on letters
@@ -16,7 +20,31 @@
 (() => {
   const formOf = (el) =>
     el instanceof HTMLInputElement && el.type === "text" ? el.closest("form") : null;
-  const submit = (form) => setTimeout(() => form.isConnected && form.requestSubmit(), 80);
+  let passing = null; // the input event we hand to React ourselves
+  /** Hand the box's text to React (viser's onChange sends it to the server). React fires
+   * onChange only for a value its tracker has not seen, and a script or a test filling the
+   * box through the value setter feeds the tracker: forget what it saw. */
+  const pass = (box) => {
+    box._valueTracker?.setValue("\u0000not-seen");
+    passing = new Event("input", { bubbles: true });
+    try {
+      box.dispatchEvent(passing);
+    } finally {
+      passing = null;
+    }
+  };
+  /** Commit a form: each box's draft to viser, then (after they went out) the submit.
+   * Viser's sender keeps only the newest message of any element per 50 ms, so drafts are
+   * handed over 60 ms apart; a box showing the value in use (React keeps the box's value
+   * attribute at what it rendered) is not sent at all. */
+  const submit = (form) => {
+    const drafts = [...form.querySelectorAll("input")].filter(
+      (box) => box.type === "text" && box.value !== box.getAttribute("value"),
+    );
+    drafts.forEach((box, k) => setTimeout(() => pass(box), 60 * k));
+    const sent = 60 * Math.max(drafts.length - 1, 0);
+    setTimeout(() => form.isConnected && form.requestSubmit(), sent + 80);
+  };
 
   /** The slider beside a slider's number box, or null for any other input. */
   const sliderOf = (el) => {
@@ -35,7 +63,6 @@
   // The same grammar as server/scene_fields.py: a decimal with an optional exponent.
   const NUMBER = /^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$/;
   const nativeValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value");
-  let passing = null; // the input event we hand to React ourselves
 
   /** What the box showed last as React knows it: the value in use. */
   const inUse = (box, slider) => box.getAttribute("value") ?? slider.getAttribute("aria-valuenow");
@@ -110,21 +137,17 @@
     }
     // (No handler found: past React's value tracker, so its onChange fires.)
     nativeValue.set.call(box, plain(sent));
-    passing = new Event("input", { bubbles: true });
-    try {
-      box.dispatchEvent(passing);
-    } finally {
-      passing = null;
-    }
+    pass(box);
   };
 
-  // Keystrokes, pastes and drops in a slider's box stay a draft: React never sees them
-  // (nor the browser's change event before a blur, which React also reads as an edit).
+  // Keystrokes, pastes and drops in a slider's box or a numeric field stay a draft: React
+  // never sees them (nor the browser's change event before a blur, which React also reads
+  // as an edit).
   for (const kind of ["input", "change"]) {
     document.addEventListener(
       kind,
       (e) => {
-        if (e !== passing && sliderOf(e.target)) e.stopPropagation();
+        if (e !== passing && (sliderOf(e.target) || formOf(e.target))) e.stopPropagation();
       },
       true,
     );
