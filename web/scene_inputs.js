@@ -4,10 +4,13 @@
 // text box's value with every open page, so the others showed what someone was half-way
 // through typing, and a refusal that reset the boxes wiped drafts in other groups. On
 // commit the form's drafts are handed to viser (one update each) and the form submitted;
-// the server parses them and writes back the value in use. Viser's message sender keeps
-// only the newest message per 50 ms, so the submit waits 80 ms: an update still held back
-// goes out first (the submit would otherwise overtake it, and the server would commit the
-// value in use instead of the draft).
+// the server parses them and writes back the value in use.
+//
+// Viser's message sender keeps only the newest message, of any element, per 50 ms: an
+// update followed within 50 ms by another message (the form's own "dirty" message, sent
+// right after a box's first change; another form's submit) was never sent, and the server
+// committed the value in use instead of the draft. So everything this script hands to
+// viser goes through one outbox, 80 ms apart.
 //
 // A slider's own number box (viser's NumberInput beside the track) sent every keystroke
 // that parsed ("0" of "0.7" went to the server and re-planned), emptied itself on letters
@@ -33,17 +36,28 @@
       passing = null;
     }
   };
-  /** Commit a form: each box's draft to viser, then (after they went out) the submit.
-   * Viser's sender keeps only the newest message of any element per 50 ms, so drafts are
-   * handed over 60 ms apart; a box showing the value in use (React keeps the box's value
-   * attribute at what it rendered) is not sent at all. */
+  const GAP_MS = 80; // > viser's 50 ms: each message of ours finds the sender free
+  let nextFree = 0; // performance.now() when the outbox may hand viser the next one
+  const outbox = (send) => {
+    const now = performance.now();
+    const at = Math.max(now, nextFree);
+    nextFree = at + GAP_MS;
+    setTimeout(send, at - now);
+  };
+  const nativeValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value");
+
+  /** Commit a form: each box's draft to viser, then the submit. A box showing the value in
+   * use (React keeps the box's value attribute at what it rendered) is not sent. */
   const submit = (form) => {
-    const drafts = [...form.querySelectorAll("input")].filter(
-      (box) => box.type === "text" && box.value !== box.getAttribute("value"),
-    );
-    drafts.forEach((box, k) => setTimeout(() => pass(box), 60 * k));
-    const sent = 60 * Math.max(drafts.length - 1, 0);
-    setTimeout(() => form.isConnected && form.requestSubmit(), sent + 80);
+    for (const box of form.querySelectorAll("input")) {
+      if (box.type !== "text" || box.value === box.getAttribute("value")) continue;
+      const draft = box.value; // what was committed, whatever arrives meanwhile
+      outbox(() => {
+        nativeValue.set.call(box, draft);
+        pass(box);
+      });
+    }
+    outbox(() => form.isConnected && form.requestSubmit());
   };
 
   /** The slider beside a slider's number box, or null for any other input. */
@@ -62,7 +76,6 @@
 
   // The same grammar as server/scene_fields.py: a decimal with an optional exponent.
   const NUMBER = /^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$/;
-  const nativeValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value");
 
   /** What the box showed last as React knows it: the value in use. */
   const inUse = (box, slider) => box.getAttribute("value") ?? slider.getAttribute("aria-valuenow");
@@ -132,12 +145,14 @@
     else note(box, `${labelOf(box)}: ${quoted(typed)} → ${plain(sent)} (the slider's precision)`);
     if (props) {
       box.value = plain(sent);
-      props.onChange(sent); // viser's handler: the one value sent
+      outbox(() => props.onChange(sent)); // viser's handler: the one value sent
       return;
     }
     // (No handler found: past React's value tracker, so its onChange fires.)
-    nativeValue.set.call(box, plain(sent));
-    pass(box);
+    outbox(() => {
+      nativeValue.set.call(box, plain(sent));
+      pass(box);
+    });
   };
 
   // Keystrokes, pastes and drops in a slider's box or a numeric field stay a draft: React
