@@ -152,7 +152,7 @@ def recheck(plan: Plan, margin: float | None = None, with_margins: bool = False)
         for j in range(len(poses) - 1):
             q, dq = poses[j], poses[j + 1] - poses[j]
             i = index[push.pusher]
-            stable = bool(model.feasible_pushers(q, dq)[0, i])
+            stable = bool(model.feasible_steps(q, dq)[0, i])
             out.append(
                 StepCheck(
                     push=k,

@@ -93,7 +93,7 @@ def plan_regrasp(
     if scenario.spec.planner.steer == "cones":
         steer = MotionCones(model, settings.step).steer
     planner = TRRTStar(
-        motion_valid=model.feasible_pushers,
+        motion_valid=model.feasible_steps,
         state_valid=grasp_validator(scenario, low, high),
         labels=len(model.pushers),
         settings=settings,

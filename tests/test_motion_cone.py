@@ -16,10 +16,12 @@ from planner.scenario import builtin_names, load_scenario
 STEP = 1e-3
 
 
-def cones_for(name: str, shrink: float = 0.03) -> tuple[MotionCones, StablePushModel]:
+def cones_for(name: str, shrink: float | None = None) -> tuple[MotionCones, StablePushModel]:
+    """The planner's cones (its shrink unless given) and model for a built-in."""
     s = load_scenario(name)
     model = StablePushModel(s, margin=s.spec.planner.margin)
-    return MotionCones(model, STEP, shrink=shrink), model
+    cones = MotionCones(model, STEP) if shrink is None else MotionCones(model, STEP, shrink)
+    return cones, model
 
 
 def in_grasp_poses(name: str, count: int, seed: int) -> np.ndarray:
@@ -138,36 +140,46 @@ def test_steering_never_returns_a_step_the_check_rejects(name):
             steps = mc.steps(q, d / mc.metric)
             for p in np.flatnonzero(~np.isnan(steps[:, 0])):
                 found += 1
-                assert model.feasible_pushers(q, steps[p])[0, p], (q, d, p)
+                # The planner's check: a stable push at both ends of the step.
+                assert model.feasible_steps(q, steps[p])[0, p], (q, d, p)
                 assert np.linalg.norm(steps[p] * mc.metric) == pytest.approx(STEP)
     assert found > 100
 
 
 def test_steering_finds_nearly_the_closest_stable_motion():
-    """Against brute force: of 4000 directions, those the check accepts for the pusher;
-    the steered motion is mostly within a few degrees of the closest of them."""
+    """Against brute force: of 4000 directions, those the planner's check (a stable push at
+    both ends of the step) accepts for the pusher; the steered motion is mostly within a
+    few degrees of the closest of them. Where that set is a sliver (under 3% of the
+    directions), the shrunk polyhedral set may hold nothing the check accepts and steering
+    finds no step: at most one pusher-direction in ten here (15 of 160, sets of 42-101
+    directions; the start-only check's sets were 56-124)."""
     mc, model = cones_for("t-shape")
     u = sphere_points(4000)
     dq = STEP * u / mc.metric
     rng = np.random.default_rng(7)
-    excess = []
+    excess, missed, tried = [], [], 0
     for q in in_grasp_poses("t-shape", 4, seed=4):
-        stable = model.feasible_pushers(np.repeat(q[None], len(u), axis=0), dq)
+        stable = model.feasible_steps(np.repeat(q[None], len(u), axis=0), dq)
         for d in rng.normal(size=(10, 3)):
             d /= np.linalg.norm(d)
             steps = mc.steps(q, d / mc.metric)
             for p in range(len(model.names)):
                 if not stable[:, p].any():
                     continue
+                tried += 1
+                if np.isnan(steps[p, 0]):
+                    missed.append(int(stable[:, p].sum()))
+                    continue
                 best = math.degrees(math.acos(min(1.0, float((u[stable[:, p]] @ d).max()))))
-                assert not np.isnan(steps[p, 0]), (q, d, p)
                 got = steps[p] * mc.metric / STEP
                 angle = math.degrees(math.acos(min(1.0, float(got @ d))))
                 excess.append(angle - best)
+    assert len(missed) <= 0.1 * tried and max(missed, default=0) < 0.03 * len(u), missed
     # The brute-force grid is 3.2 degrees apart. Where the ellipsoid's boundary point is
-    # one the check rejects (turns about a point inside the patch, see above), steering
-    # pulls in towards the set's interior and gives up more.
-    assert np.median(excess) < 3.0 and np.percentile(excess, 75) < 6.0
+    # one the check rejects (turns about a point inside the patch, see above, or a step
+    # whose end leaves the cone), steering pulls in towards the set's interior and gives
+    # up more (75th percentile 7.6 degrees; 6 with the start-only check).
+    assert np.median(excess) < 3.0 and np.percentile(excess, 75) < 8.0
 
 
 @pytest.mark.parametrize("name", ["t-shape", "square-prism-pivot"])
@@ -192,7 +204,7 @@ def test_steer_takes_the_best_pusher_by_cosine_plus_preference(name):
                 assert not np.isfinite(cos).any()
                 continue
             p, dq = got
-            assert np.isfinite(preference[p]) and model.feasible_pushers(q, dq)[0, p]
+            assert np.isfinite(preference[p]) and model.feasible_steps(q, dq)[0, p]
             assert float(dq * mc.metric / STEP @ d) + preference[p] >= cos.max() - 0.02
             compared += 1
     assert compared > 50

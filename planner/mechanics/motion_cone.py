@@ -391,12 +391,14 @@ class MotionCones:
     limit surface do not change); each call builds the pose's chart.
     """
 
-    def __init__(self, model: StablePushModel, step: float, shrink: float = 0.03):
+    def __init__(self, model: StablePushModel, step: float, shrink: float = 0.06):
         self.model = model
         self.shrink = shrink
         """Distance (on the chart's unit sphere) by which the polyhedral sets are shrunk:
         their boundary points then lie that deep inside, where the check accepts them
-        more often than right on the ellipsoid's boundary."""
+        more often than right on the ellipsoid's boundary, and at the step's end pose too
+        (:meth:`StablePushModel.feasible_steps`; 0.03 left most closest motions failing
+        there, DESIGN §5)."""
         self.step = step
         self.patch = PatchLimitSurface.of_model(model)
         self.rho = model.rho
@@ -538,7 +540,7 @@ class MotionCones:
             for u in self._inward(cone, near[p], deep[p], int(p)):
                 dq = self.step * u / self.metric
                 # One motion at a time: the check's single-motion path is the fast one.
-                if self.model.feasible_pushers(q, dq)[0, p]:
+                if self.model.feasible_steps(q, dq)[0, p]:
                     score = float(u @ d) + pref[p]
                     if score > best_score:
                         best, best_score = (int(p), dq), score

@@ -435,6 +435,34 @@ class StablePushModel:
             ok[rows] &= ~(idle[rows] & held[:, None])
         return ok
 
+    def feasible_steps(self, q: Array, dq: Array) -> Array:
+        """(B, P) flags: is the step from q to q + dq a stable push with pusher p all the
+        way, checked at both of its ends (:meth:`feasible_pushers` with the step's motion
+        at q and at q + dq)? The object turns by dtheta along the step, and with it the
+        pusher's cone against gravity and the finger friction (fixed in the gripper
+        frame): the friction a push needs moves roughly linearly along it (0.162 -> 0.230
+        of the normal force over one 1.8 deg step of the low-friction square), so a check
+        at the start alone passed steps that end outside the cone. A straight chain's
+        step starts where the one before ends, with the same motion: that verdict is
+        shared, so a chain of n steps costs n + 1 checks."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        dq = np.atleast_2d(np.asarray(dq, dtype=float))
+        if dq.shape[0] != q.shape[0]:
+            dq = np.broadcast_to(dq, q.shape)
+        at_start = self.feasible_pushers(q, dq)
+        end = q + dq
+        shared = np.zeros(len(q), dtype=bool)
+        if len(q) > 1:
+            shared[:-1] = np.all(np.abs(end[:-1] - q[1:]) <= 1e-12, axis=1) & np.all(
+                np.abs(dq[:-1] - dq[1:]) <= 1e-15, axis=1
+            )
+        at_end = np.empty_like(at_start)
+        at_end[:-1][shared[:-1]] = at_start[1:][shared[:-1]]
+        rest = ~shared
+        if rest.any():
+            at_end[rest] = self.feasible_pushers(end[rest], dq[rest])
+        return at_start & at_end
+
     def _sliding_one(
         self, x: float, z: float, theta: float, dx: float, dz: float, dt: float
     ) -> tuple[list[bool], list[bool]]:
