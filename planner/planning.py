@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from planner.mechanics import geometry
 from planner.mechanics.geometry import Array
 from planner.mechanics.motion_cone import MotionCones
 from planner.mechanics.stable_push import StablePushModel
@@ -220,11 +221,7 @@ def _push(model: StablePushModel, poses: Array, label: int, step: float) -> Push
     pusher = model.pushers[label]
     poses = unit_steps(poses, step, model.rho)
     mw = model.motion_wrench(poses[:-1], np.diff(poses, axis=0))
-    # The pusher's points in the gripper frame at every pose (geometry.to_gripper, all
-    # poses at once): (N, k, 2).
-    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-    px, pz = pusher.points[:, 0], pusher.points[:, 1]
-    path = np.stack([c * px + s * pz + poses[:, :1], -s * px + c * pz + poses[:, 1:2]], axis=-1)
+    path = geometry.to_gripper_along(poses, pusher.points)  # (N, k, 2)
     return Push(
         pusher=pusher.name,
         poses=[tuple(q) for q in poses.tolist()],

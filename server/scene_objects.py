@@ -558,7 +558,7 @@ class PhysicalScene:
         if len(poses) < 2:
             self.nodes.retire("/trace")
             return
-        com = np.stack([geometry.to_gripper(q, scenario.com[None])[0] for q in poses])
+        com = geometry.to_gripper_along(poses, scenario.com[None])[:, 0]
         y = -scenario.spec.object.thickness / 2 - 3e-3
         pts = np.stack([xyz(com[:-1], y), xyz(com[1:], y)], axis=1)
         colors = np.repeat(PALETTE[labels % len(PALETTE)][:, None, :], 2, axis=1)

@@ -63,6 +63,21 @@ def test_every_trial_reaches_the_goal_with_stable_grasp_keeping_steps(first_plan
         assert patch_clearance(plan) >= plan.scenario.planner.grasp_clearance - 1e-12
 
 
+def test_pusher_paths_are_the_pushers_points_at_every_pose(first_plans):
+    """A plan's ``pusher_path`` is its pusher's contact points placed at each pose, one
+    pose at a time with ``geometry.to_gripper``."""
+    from planner.mechanics import geometry
+    from planner.mechanics.contacts import pusher_contacts
+
+    plan = first_plans[REGRASPS[0], SEEDS[0]]
+    scenario = load_scenario(REGRASPS[0])
+    specs = {p.name: p for p in scenario.spec.pushers}
+    for push in plan.pushes:
+        points = pusher_contacts(specs[push.pusher], scenario.profile).points
+        for q, path in zip(push.poses, push.pusher_path, strict=True):
+            assert np.allclose(path, geometry.to_gripper(np.asarray(q), points), atol=1e-15)
+
+
 def test_recheck_rejects_a_plan_with_a_tampered_step(first_plans):
     plan = first_plans["square-prism-offset-high-friction", 0]
     data = plan.model_dump(mode="json")

@@ -34,6 +34,15 @@ def to_gripper(q: Array, points: Array) -> Array:
     return points @ rotation(q[2]).T + q[:2]
 
 
+def to_gripper_along(poses: Array, points: Array) -> Array:
+    """Object-frame points (K, 2) to gripper-frame points (N, K, 2) at each of the poses
+    (N, 3): :func:`to_gripper` for a whole path at once."""
+    poses = np.asarray(poses, dtype=float)
+    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+    px, pz = points[:, 0], points[:, 1]
+    return np.stack([c * px + s * pz + poses[:, :1], -s * px + c * pz + poses[:, 1:2]], axis=-1)
+
+
 def to_object(q: Array, points: Array) -> Array:
     """Gripper-frame points (N, 2) to object-frame points (N, 2) at pose q."""
     return (points - q[:2]) @ rotation(q[2])
