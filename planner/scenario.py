@@ -419,15 +419,14 @@ class PatchFit:
         q = np.asarray(q, dtype=float)
         if len(q) == 1:
             return np.array([self._one(*q[0].tolist())])
-        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
-        dx, dz = self.center[0] - q[:, 0], self.center[1] - q[:, 1]
-        px, pz = c * dx - s * dz, s * dx + c * dz  # R(theta)^T (f - o)
         if self.convex:
+            c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+            dx, dz = self.center[0] - q[:, 0], self.center[1] - q[:, 1]
+            px, pz = c * dx - s * dz, s * dx + c * dz  # R(theta)^T (f - o)
             inside = px[:, None] * self.normals[:, 0] + pz[:, None] * self.normals[:, 1]
             ok = (inside - self.offsets).min(axis=1) >= self.radius
         else:
-            centre = np.stack([px, pz], axis=1)
-            ok = self.polygon.contains(centre) & (self.polygon.clearance(centre) >= self.radius)
+            ok = patch_on_profile(self.polygon, self.center, self.radius, q)
         if self.low is not None and self.high is not None:
             xz = q[:, :2]
             ok &= ((xz >= self.low) & (xz <= self.high)).all(axis=1)
