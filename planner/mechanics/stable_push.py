@@ -521,22 +521,8 @@ class StablePushModel:
         # The patch centre's twist and the limit surface's wrench there.
         ux = vx + w * (pz - z)
         uz = vz - w * (px - x)
-        surface = self.motion_surface
-        if surface.model == "disc":
-            speed = np.hypot(ux, uz)
-            radius = surface.radius
-            beta = np.arctan2(np.abs(w) * radius, speed)
-            curve = disc_curve()
-            limit = surface.force_limit
-            with np.errstate(invalid="ignore", divide="ignore"):
-                force = limit * np.interp(beta, curve.beta, curve.force)
-                k = np.where(speed > 0.0, -force / speed, 0.0)
-            fx, fz = k * ux, k * uz
-            tau = (limit * radius) * np.interp(beta, curve.beta, curve.torque)
-            ty = -tau * np.sign(w)
-        else:
-            patch = surface.friction_wrench(np.stack([ux, uz, w], axis=1))
-            fx, fz, ty = patch[:, 0], patch[:, 1], patch[:, 2]
+        patch = self.motion_surface.friction_wrench(np.stack([ux, uz, w], axis=1))
+        fx, fz, ty = patch[:, 0], patch[:, 1], patch[:, 2]
         tsy = ty + (pz - cz) * fx - (px - cx) * fz
         # + gravity - M a, into the object frame: the required pusher wrench is minus it.
         m = self.mass / h
