@@ -41,7 +41,7 @@ and physical numbers only, so that the replay is an independent check.
   does not depend on the count or the timestep; the slip of one that leaves the cone
   for part of a step does (MuJoCo's soft sliding contact pushes the pusher off), which is
   why the replay also reports the mechanics' margin between the planned poses
-  (:func:`planner.replay.run.path_margin`). Numbers: docs/DESIGN.md §5.
+  (:func:`planner.replay.run.push_margins`). Numbers: docs/DESIGN.md §5.
 - All contacts are explicit pairs carrying the scenario's friction; geoms collide with
   nothing else.
 """

@@ -133,7 +133,7 @@ class PushReport:
     no load, no friction; its effect on the object is the pose error."""
     path_margin: PathMargin | None = None
     """The mechanics' smallest margin between the planned poses, on the path the replay
-    follows (:func:`path_margin`); ``min_margin`` is the same at the planned poses only.
+    follows (:func:`push_margins`); ``min_margin`` is the same at the planned poses only.
     Reported, and named in the reason of a failing push, not judged: where the mechanics
     put the pusher outside its cone between the poses the object leaves the planned
     motion, and the replay measures by how much."""
@@ -358,22 +358,8 @@ def hold_margin(scenario: Scenario, q: Array) -> float:
     return float(StablePushModel(scenario).grasp_hold(np.asarray(q, dtype=float)).margin)
 
 
-def step_margins(scenario: Scenario, poses: Array, pusher: str) -> float | None:
-    """Smallest friction fraction to spare over a push's steps (the mechanics' margin)."""
-    from planner.mechanics.stable_push import StablePushModel
-
-    model = StablePushModel(scenario)
-    i = model.names.index(pusher)
-    poses = np.asarray(poses, dtype=float)
-    margins = [
-        model.check(poses[j], poses[j + 1] - poses[j]).pushers[i].margin
-        for j in range(len(poses) - 1)
-    ]
-    return float(min(margins)) if margins else None
-
-
 PATH_SAMPLES = 10
-"""Poses per step at which :func:`path_margin` asks the mechanics (and the step's end)."""
+"""Poses per step at which :func:`push_margins` asks the mechanics (and the step's end)."""
 
 
 @dataclass(frozen=True)
@@ -388,29 +374,37 @@ class PathMargin:
     """How far through that step (0 = its planned start pose, 1 = its end)."""
 
 
-def path_margin(
+def push_margins(
     scenario: Scenario, poses: Array, pusher: str, samples: int = PATH_SAMPLES
-) -> PathMargin | None:
-    """The mechanics' margin between the planned poses: the replay (and a robot following
-    the plan) moves the object linearly in (x, z, theta) from ``poses[j]`` to
-    ``poses[j+1]``, so every pose ``poses[j] + s (poses[j+1] - poses[j])``, s in [0, 1],
-    is pushed with the step's motion. The planner checks s = 0 only; a step that turns
-    the object turns the pusher's face against the finger friction (fixed in the gripper
-    frame), and the friction it needs changes along the step: by 0.07 of the normal
-    force over one 1.8 deg step of the low-friction square (pusher friction 0.2)."""
+) -> tuple[float | None, PathMargin | None]:
+    """The mechanics' smallest friction fraction to spare over a push: at its planned
+    poses (each step's motion at its start), and along the path between them (None, None
+    for a push without steps).
+
+    The replay (and a robot following the plan) moves the object linearly in (x, z,
+    theta) from ``poses[j]`` to ``poses[j+1]``, so every pose ``poses[j] + s (poses[j+1] -
+    poses[j])``, s in [0, 1], is pushed with the step's motion. A step that turns the
+    object turns the pusher's face against the finger friction (fixed in the gripper
+    frame), and the friction it needs changes along the step: by 0.07 of the normal force
+    over one 1.8 deg step of the low-friction square (pusher friction 0.2). The planner
+    checks s = 0 and s = 1 (:meth:`StablePushModel.feasible_steps`); this samples
+    ``samples + 1`` poses a step."""
     from planner.mechanics.stable_push import StablePushModel
 
     model = StablePushModel(scenario)
     i = model.names.index(pusher)
     poses = np.asarray(poses, dtype=float)
+    at_poses: float | None = None
     best: PathMargin | None = None
     for j in range(len(poses) - 1):
         dq = poses[j + 1] - poses[j]
         for s in np.linspace(0.0, 1.0, samples + 1):
             m = float(model.check(poses[j] + s * dq, dq).pushers[i].margin)
+            if s == 0.0 and (at_poses is None or m < at_poses):
+                at_poses = m
             if best is None or m < best.margin:
                 best = PathMargin(m, j, float(s))
-    return best
+    return at_poses, best
 
 
 def _smooth(u: float) -> float:
@@ -600,6 +594,9 @@ def _replay_push(
         )
     if not grasp_kept:
         problems.append("the finger patch left the object's profile")
+    min_margin, between = (
+        push_margins(scenario, push.poses, push.pusher) if margins else (None, None)
+    )
     return PushReport(
         index=k,
         pusher=push.pusher,
@@ -608,8 +605,8 @@ def _replay_push(
         end_error=end_err,
         max_error=max_err,
         max_slip_m=max_slip,
-        min_margin=step_margins(scenario, push.poses, push.pusher) if margins else None,
-        path_margin=path_margin(scenario, push.poses, push.pusher) if margins else None,
+        min_margin=min_margin,
+        path_margin=between,
         mean_wrench=tuple(float(v) for v in wrench_sum / max(n_samples, 1)),
         friction_ratio=abs(ft_sum) / fn_sum if fn_sum > 0 else None,
         grasp_kept=grasp_kept,
