@@ -36,6 +36,22 @@ def box_shows(page, label: str, text: str, timeout: float = 20_000) -> None:
     )
 
 
+def two_pages(browser, server, label: str, shown: str):
+    """An editor and a watcher on the scene, both showing ``shown`` in ``label``'s box."""
+    url = server.url + "/scene/"
+    pages = open_page(browser, url, 1280, 800), open_page(browser, url, 1280, 800)
+    for page in pages:
+        box_shows(page, label, shown)
+    return pages
+
+
+def retype(box, text: str, delay: float) -> None:
+    """Select what the box holds and type ``text`` over it key by key."""
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially(text, delay=delay)
+
+
 def says(page, pattern: str, timeout: float = 20_000) -> None:
     page.get_by_text(re.compile(pattern)).first.wait_for(timeout=timeout)
 
@@ -43,12 +59,9 @@ def says(page, pattern: str, timeout: float = 20_000) -> None:
 def test_typed_values_revert_or_replan_on_every_page(browser, fields_scene):
     server = fields_scene
     st = settled(server, 0)
-    url = server.url + "/scene/"
-    editor, watcher = open_page(browser, url, 1280, 800), open_page(browser, url, 1280, 800)
     used = st["scenario"]["mass"]
     shown = f"{used * 1e3:g}"  # 202 g: shown as '202'
-    for page in (editor, watcher):
-        box_shows(page, LABEL, shown)
+    editor, watcher = two_pages(browser, server, LABEL, shown)
 
     refusals = [
         ("abc", r"'abc' is not a number"),
@@ -90,17 +103,12 @@ FRICTION = "Finger friction μ"
 def test_a_sliders_number_box_shows_the_value_in_use_on_every_page(browser, fields_scene):
     server = fields_scene
     st = settled(server, state(server)["job"] - 1)
-    url = server.url + "/scene/"
-    editor, watcher = open_page(browser, url, 1280, 800), open_page(browser, url, 1280, 800)
     used = st["scenario"]["finger_friction"]
     shown = f"{used:g}"
-    for page in (editor, watcher):
-        box_shows(page, FRICTION, shown)
+    editor, watcher = two_pages(browser, server, FRICTION, shown)
 
     box = gui_input(editor, FRICTION)
-    box.click()
-    box.press("Control+a")
-    box.press_sequentially("abc", delay=50)
+    retype(box, "abc", delay=50)
     box.press("Tab")  # leaving the box commits the draft: refused
     for page in (editor, watcher):
         box_shows(page, FRICTION, shown)
@@ -109,9 +117,7 @@ def test_a_sliders_number_box_shows_the_value_in_use_on_every_page(browser, fiel
     assert now["scenario"]["finger_friction"] == used and now["job"] == st["job"]
 
     # Typed key by key, "0.7" is a draft ("0" is not sent on its way); Enter sends it once.
-    box.click()
-    box.press("Control+a")
-    box.press_sequentially("0.7", delay=250)
+    retype(box, "0.7", delay=250)
     now = state(server)
     assert now["scenario"]["finger_friction"] == used and now["job"] == st["job"]
     box.press("Enter")
@@ -132,16 +138,11 @@ def test_a_draft_stays_in_its_page_until_committed(browser, fields_scene):
     alone. Enter then uses it on both pages."""
     server = fields_scene
     st = settled(server, state(server)["job"] - 1)
-    url = server.url + "/scene/"
-    editor, watcher = open_page(browser, url, 1280, 800), open_page(browser, url, 1280, 800)
     used = f"{st['scenario']['mass'] * 1e3:g}"
-    for page in (editor, watcher):
-        box_shows(page, LABEL, used)
+    editor, watcher = two_pages(browser, server, LABEL, used)
 
     box = gui_input(editor, LABEL)
-    box.click()
-    box.press("Control+a")
-    box.press_sequentially("150", delay=100)
+    retype(box, "150", delay=100)
     editor.wait_for_timeout(1000)  # long past viser's 50 ms send interval
     assert gui_input(watcher, LABEL).input_value() == used
     assert state(server)["scenario"]["mass"] == st["scenario"]["mass"]
