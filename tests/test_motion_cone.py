@@ -151,8 +151,9 @@ def test_steering_finds_nearly_the_closest_stable_motion():
     both ends of the step) accepts for the pusher; the steered motion is mostly within a
     few degrees of the closest of them. Where that set is a sliver (under 3% of the
     directions), the shrunk polyhedral set may hold nothing the check accepts and steering
-    finds no step: at most one pusher-direction in ten here (15 of 160, sets of 42-101
-    directions; the start-only check's sets were 56-124)."""
+    finds no step: 9 of 160 pusher-directions here, sets of 42-101 directions. Steering
+    that pulled in only against the start pose's faces (with the sets shrunk by 0.06)
+    missed 15 and gave up 1.6 degrees at the median, 7.6 at the 75th percentile."""
     mc, model = cones_for("t-shape")
     u = sphere_points(4000)
     dq = STEP * u / mc.metric
@@ -174,12 +175,12 @@ def test_steering_finds_nearly_the_closest_stable_motion():
                 got = steps[p] * mc.metric / STEP
                 angle = math.degrees(math.acos(min(1.0, float(got @ d))))
                 excess.append(angle - best)
-    assert len(missed) <= 0.1 * tried and max(missed, default=0) < 0.03 * len(u), missed
+    assert len(missed) <= 0.08 * tried and max(missed, default=0) < 0.03 * len(u), missed
     # The brute-force grid is 3.2 degrees apart. Where the ellipsoid's boundary point is
     # one the check rejects (turns about a point inside the patch, see above, or a step
     # whose end leaves the cone), steering pulls in towards the set's interior and gives
-    # up more (75th percentile 7.6 degrees; 6 with the start-only check).
-    assert np.median(excess) < 3.0 and np.percentile(excess, 75) < 8.0
+    # up more (median 0.4 degrees, 75th percentile 3.1, 90th 8.3).
+    assert np.median(excess) < 1.0 and np.percentile(excess, 75) < 5.0
 
 
 @pytest.mark.parametrize("name", ["t-shape", "square-prism-pivot"])

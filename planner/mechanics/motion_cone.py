@@ -391,14 +391,16 @@ class MotionCones:
     limit surface do not change); each call builds the pose's chart.
     """
 
-    def __init__(self, model: StablePushModel, step: float, shrink: float = 0.06):
+    def __init__(self, model: StablePushModel, step: float, shrink: float = 0.03):
         self.model = model
         self.shrink = shrink
         """Distance (on the chart's unit sphere) by which the polyhedral sets are shrunk:
-        their boundary points then lie that deep inside, where the check accepts them
-        more often than right on the ellipsoid's boundary, and at the step's end pose too
-        (:meth:`StablePushModel.feasible_steps`; 0.03 left most closest motions failing
-        there, DESIGN §5)."""
+        their boundary points then lie that deep inside, where the discretised patch's
+        check accepts them more often than right on the ellipsoid's boundary. Where the
+        step's end pose refuses the closest motion, :meth:`_inward` pulls in against the
+        end's own faces; shrinking every set by 0.06 instead (DESIGN §5) cut thin sets
+        that need no pulling in, the low-friction square's sinking side push among
+        them."""
         self.step = step
         self.patch = PatchLimitSurface.of_model(model)
         self.rho = model.rho
@@ -537,7 +539,7 @@ class MotionCones:
         for p in np.argsort(-bound, kind="stable"):
             if not bound[p] > best_score:
                 break
-            for u in self._inward(cone, near[p], deep[p], int(p)):
+            for u in self._inward(q, cone, near[p], deep[p], int(p)):
                 dq = self.step * u / self.metric
                 # One motion at a time: the check's single-motion path is the fast one.
                 if self.model.feasible_steps(q, dq)[0, p]:
@@ -547,27 +549,47 @@ class MotionCones:
                     break
         return best
 
-    def _inward(self, cone: PoseCone, near: Array, deep: Array, p: int) -> Iterator[Array]:
+    def _inward(
+        self, q: Array, cone: PoseCone, near: Array, deep: Array, p: int
+    ) -> Iterator[Array]:
         """Motions (3,) from ``near`` into pusher p's set, nearest first: ``near``, then
-        along the chart sphere against the faces active there (by 0.6 to 9 degrees in u),
-        then on the arc to the deepest probe ``deep``. Lazily: the first usually does."""
+        along the chart sphere against the faces active there, at q and at the step's end
+        pose (by 0.6 to 9 degrees in u), then on the arc to the deepest probe ``deep``.
+        Lazily: the first usually does.
+
+        The step is checked at both of its ends (:meth:`StablePushModel.feasible_steps`),
+        and a turning step turns the pusher's cone against the gravity and the patch's
+        friction: the faces the end pose's set is bounded by near ``near`` are where the
+        step must pull in, and the start pose's set does not know them."""
         yield near
+        pull = self._pull(cone, near, p)
+        end = self.at(q + self.step * near / self.metric)
+        pull_end = self._pull(end, near, p)
+        if pull_end is not None:
+            pull = pull_end if pull is None else _unit(pull + pull_end)
+        if pull is not None:
+            for t in _PULL_IN:
+                yield _unit(near + t * pull)
+        for f in _TOWARDS_DEEP:
+            yield _unit(near * (1 - f) + deep * f)
+
+    def _pull(self, cone: PoseCone, near: Array, p: int) -> Array | None:
+        """(3,) unit metric direction from the motion ``near`` (3,) into pusher p's set
+        at the cone's pose, against its faces active at ``near`` (within ``_ACTIVE`` of
+        their circle or beyond it); None where none is."""
         y = cone.chart(near)
         own = cone.owner == p
         a = cone.faces[own]
         slack = cone.offsets[own] - a @ y
         active = slack < _ACTIVE * self.patch.force
-        if active.any():
-            g = -a[active].sum(axis=0)
-            g -= (g @ y) * y  # tangent to the sphere at y
-            # The same direction in u, where the angles are measured.
-            v = cone.motion(_unit(y + 1e-6 * g / max(float(np.linalg.norm(g)), 1e-300))) - near
-            size = float(np.linalg.norm(v))
-            if size > 0:
-                for t in _PULL_IN:
-                    yield _unit(near + t * (v / size))
-        for f in _TOWARDS_DEEP:
-            yield _unit(near * (1 - f) + deep * f)
+        if not active.any():
+            return None
+        g = -a[active].sum(axis=0)
+        g -= (g @ y) * y  # tangent to the sphere at y
+        # The same direction in u, where the angles are measured.
+        v = cone.motion(_unit(y + 1e-6 * g / max(float(np.linalg.norm(g)), 1e-300))) - near
+        size = float(np.linalg.norm(v))
+        return v / size if size > 0 else None
 
 
 __all__ = ["Candidates", "Circles", "MotionCones", "PatchLimitSurface", "PoseCone"]
