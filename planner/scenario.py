@@ -243,7 +243,7 @@ class PlannerSettings(_Model):
     )
     temperature_rate: bounded(1.0, 100.0, "", "a heating factor", open_lo=True) = 2.0
     max_fails: bounded(1, 10**6, "", "fails before heating", kind=int) = Field(
-        20, description="Transition fails before heating."
+        5, description="Transition fails before heating."
     )
     theta_margin: bounded(0.0, math.pi, "rad", "up to half a turn") = Field(
         math.pi / 4, description="Sampled theta beyond start and goal, rad."

@@ -426,6 +426,23 @@ def test_core_names_a_start_where_every_feasible_step_is_invalid():
     assert far.blocked.moving.tolist() == [False] and far.blocked.distance == pytest.approx(0.01)
 
 
+def test_transition_test_heats_after_max_fails_rejections_and_cools_on_a_climb():
+    """T-RRT's transition test (Jaillet et al. 2010), on the normalised distance to the
+    goal: a step downhill always passes; uphill, a climb of 1 at T = 0.05 passes with
+    probability exp(-20) (never, here), and after ``max_fails`` rejections in a row the
+    temperature doubles. A climb of 0.05 that passes cools T by 2^(0.05 / 0.1)."""
+    settings = TRRTSettings(temperature=0.05, temperature_rate=2.0, max_fails=5)
+    core = TRRTStar(double_motion_valid, double_state_valid, 2, settings)
+    assert core._transition_test(-0.3) and core.temperature == 0.05
+    outcomes = [core._transition_test(1.0) for _ in range(5)]
+    assert not any(outcomes) and core.temperature == 0.05
+    assert not core._transition_test(1.0)  # the sixth in a row: heated
+    assert core.temperature == pytest.approx(0.1)
+    core.temperature = 1e9  # every climb passes
+    assert core._transition_test(0.05)
+    assert core.temperature == pytest.approx(1e9 / 2**0.5)
+
+
 def test_generic_core_with_a_test_double():
     """The planner knows nothing of mechanics: label 0 may only step within 15 degrees of
     +x, label 1 within 15 degrees of +z. The diagonal to the goal is neither: the path

@@ -94,7 +94,7 @@ class TRRTSettings:
     """A steered step must aim at least this much (cosine) towards the target."""
     temperature: float = 0.05
     temperature_rate: float = 2.0
-    max_fails: int = 20
+    max_fails: int = 5
     bounds_low: tuple[float, float, float] = (-0.05, -0.05, -math.pi)
     bounds_high: tuple[float, float, float] = (0.05, 0.05, math.pi)
     progress_every: float = 0.05
