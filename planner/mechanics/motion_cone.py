@@ -559,8 +559,8 @@ class MotionCones:
 
         The step is checked at both of its ends (:meth:`StablePushModel.feasible_steps`),
         and a turning step turns the pusher's cone against the gravity and the patch's
-        friction: the faces the end pose's set is bounded by near ``near`` are where the
-        step must pull in, and the start pose's set does not know them."""
+        friction: the faces that bound the end pose's set near ``near`` are where the
+        step must pull in, and the start pose's set does not have them."""
         yield near
         pull = self._pull(cone, near, p)
         end = self.at(q + self.step * near / self.metric)
