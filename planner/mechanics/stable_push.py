@@ -456,9 +456,10 @@ class StablePushModel:
             shared[:-1] = np.all(np.abs(end[:-1] - q[1:]) <= 1e-12, axis=1) & np.all(
                 np.abs(dq[:-1] - dq[1:]) <= 1e-15, axis=1
             )
-        at_end = np.empty_like(at_start)
+        at_end = np.zeros_like(at_start)
         at_end[:-1][shared[:-1]] = at_start[1:][shared[:-1]]
-        rest = ~shared
+        # A step no pusher makes at its start needs no verdict at its end.
+        rest = ~shared & at_start.any(axis=1)
         if rest.any():
             at_end[rest] = self.feasible_pushers(end[rest], dq[rest])
         return at_start & at_end
