@@ -425,8 +425,10 @@ class MotionCones:
         self.plane_pairs = (i[same], j[same])
         self._cached: tuple[Array, PoseCone, Candidates] | None = None
 
-    def at(self, q: Array) -> PoseCone:
-        """The motion cones of every pusher at pose q (3,)."""
+    def at(self, q: Array, hemispheres: bool = True) -> PoseCone:
+        """The motion cones of every pusher at pose q (3,); ``hemispheres=False`` leaves
+        out the ends' half-spaces (a push must push) and the hold test that decides
+        them, for a caller that needs the friction faces only."""
         m = self.model
         x, z, theta = (float(v) for v in q)
         c, s = math.cos(theta), math.sin(theta)
@@ -478,7 +480,8 @@ class MotionCones:
             approach_offset=self.shrink * self.patch.force,
             end_starts=self.end_starts,
             plane_pairs=self.plane_pairs,
-            must_push=m.must_push
+            must_push=hemispheres
+            and m.must_push
             and bool(m.hold_margins(np.asarray(q, dtype=float)[None])[0] >= 0.0),
         )
 
@@ -563,7 +566,7 @@ class MotionCones:
         step must pull in, and the start pose's set does not have them."""
         yield near
         pull = self._pull(cone, near, p)
-        end = self.at(q + self.step * near / self.metric)
+        end = self.at(q + self.step * near / self.metric, hemispheres=False)
         pull_end = self._pull(end, near, p)
         if pull_end is not None:
             pull = pull_end if pull is None else _unit(pull + pull_end)
