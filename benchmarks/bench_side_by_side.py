@@ -14,6 +14,13 @@ re-checked step by step). Printed per scenario and tree: goals planned, first-pl
 median and 95th percentile, processor time median and p95, switch-overs and tree size
 medians; then, last tree against the first, the median of the per-goal processor-time
 ratios and the ratio of the medians.
+
+``--table2 ROUNDS`` plans the paper's Table II instead: seeds 0-9 of each scenario (as
+``prepush bench --trials 10`` plans them, until the scenario's switch-over threshold),
+every tree in turn, ROUNDS times; printed per tree, the median over the seeds of each
+seed's median time (the row's median, with the machine's minute-to-minute noise averaged
+per seed) and of its tree size. Its worker uses only ``load_scenario``,
+``StablePushModel`` and ``plan_regrasp``, so it runs trees from before issue 9 (5d6bb92).
 """
 
 from __future__ import annotations
@@ -43,22 +50,29 @@ for line in sys.stdin:
     print(t.cpu_s, t.time_s, int(t.planned), sw, t.tree_size, flush=True)
 """
 
+TABLE2_WORKER = """
+import sys, time
+from planner.mechanics.stable_push import StablePushModel
+from planner.planning import plan_regrasp
+from planner.scenario import load_scenario
+cache = {}
+for line in sys.stdin:
+    name, seed = line.split()
+    if name not in cache:
+        sc = load_scenario(name)
+        cache[name] = (sc, StablePushModel(sc, margin=sc.spec.planner.margin))
+    sc, model = cache[name]
+    cpu = time.process_time()
+    plan = plan_regrasp(sc, model=model, seed=int(seed))
+    print(time.process_time() - cpu, plan.planning_time_s, plan.tree_size, flush=True)
+"""
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("trees", nargs="+", help="source trees (each with planner/ inside)")
-    parser.add_argument("--goals", type=int, default=50)
-    parser.add_argument("--only", nargs="+", default=None, help="built-in scenario names")
-    args = parser.parse_args()
-    trees = [str(Path(t).resolve()) for t in args.trees]
-    if args.only is None:
-        sys.path.insert(0, trees[-1])
-        from planner.scenario import builtin_names
 
-        args.only = builtin_names()
-    workers = [
+def start_workers(trees: list[str], worker: str) -> list[subprocess.Popen]:
+    """One long-lived worker per tree, planning with that tree's code."""
+    return [
         subprocess.Popen(
-            [sys.executable, "-c", WORKER],
+            [sys.executable, "-c", worker],
             cwd=t,
             env={**os.environ, "PYTHONPATH": t},
             stdin=subprocess.PIPE,
@@ -67,15 +81,65 @@ def main() -> int:
         )
         for t in trees
     ]
+
+
+def ask(worker: subprocess.Popen, line: str) -> list[float]:
+    worker.stdin.write(line + "\n")  # type: ignore[union-attr]
+    worker.stdin.flush()  # type: ignore[union-attr]
+    return [float(x) for x in worker.stdout.readline().split()]  # type: ignore[union-attr]
+
+
+def table2(trees: list[str], names: list[str], rounds: int) -> None:
+    workers = start_workers(trees, TABLE2_WORKER)
+    for name in names:
+        # rows[tree][seed] = [(cpu, time, nodes), ...] over the rounds
+        rows: list[list[list[list[float]]]] = [[[] for _ in range(10)] for _ in trees]
+        for r in range(rounds):
+            for seed in range(10):
+                order = range(len(trees)) if (r + seed) % 2 == 0 else reversed(range(len(trees)))
+                for i in order:
+                    rows[i][seed].append(ask(workers[i], f"{name} {seed}"))
+        medians = []
+        for tree, per_seed in zip(trees, rows, strict=True):
+            wall = statistics.median(statistics.median(x[1] for x in s) for s in per_seed)
+            cpu = statistics.median(statistics.median(x[0] for x in s) for s in per_seed)
+            nodes = statistics.median(s[0][2] for s in per_seed)
+            medians.append(wall)
+            print(
+                f"{name:34s} {Path(tree).name:14s} Table II median {wall * 1e3:7.1f} ms"
+                f"  cpu {cpu * 1e3:7.1f} ms  nodes {nodes:g}"
+            )
+        print(f"{'':34s} last / first: {medians[-1] / medians[0]:.3f}", flush=True)
+    for w in workers:
+        w.stdin.close()  # type: ignore[union-attr]
+        w.wait()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("trees", nargs="+", help="source trees (each with planner/ inside)")
+    parser.add_argument("--goals", type=int, default=50)
+    parser.add_argument("--only", nargs="+", default=None, help="built-in scenario names")
+    parser.add_argument(
+        "--table2", type=int, default=0, metavar="ROUNDS", help="Table II's seeds instead"
+    )
+    args = parser.parse_args()
+    trees = [str(Path(t).resolve()) for t in args.trees]
+    if args.only is None:
+        sys.path.insert(0, trees[-1])
+        from planner.scenario import builtin_names
+
+        args.only = builtin_names()
+    if args.table2:
+        table2(trees, args.only, args.table2)
+        return 0
+    workers = start_workers(trees, WORKER)
     for name in args.only:
         rows: list[list[list[float]]] = [[] for _ in trees]
         for k in range(args.goals):
             order = range(len(trees)) if k % 2 == 0 else reversed(range(len(trees)))
             for i in order:
-                workers[i].stdin.write(f"{name} {k} {args.goals}\n")  # type: ignore[union-attr]
-                workers[i].stdin.flush()  # type: ignore[union-attr]
-                line = workers[i].stdout.readline()  # type: ignore[union-attr]
-                rows[i].append([float(x) for x in line.split()])
+                rows[i].append(ask(workers[i], f"{name} {k} {args.goals}"))
         for tree, r in zip(trees, rows, strict=True):
             a = np.array(r)
             cpu, first = a[:, 0] * 1e3, a[:, 1] * 1e3
