@@ -451,6 +451,10 @@ class StablePushModel:
             dq = np.broadcast_to(dq, q.shape)
         at_start = self.feasible_pushers(q, dq)
         end = q + dq
+        if len(q) == 1:  # one step (steering's proposals): nothing to share
+            if at_start.any():
+                at_start = at_start & self.feasible_pushers(end, dq)
+            return at_start
         shared = np.zeros(len(q), dtype=bool)
         if len(q) > 1:
             shared[:-1] = np.all(np.abs(end[:-1] - q[1:]) <= 1e-12, axis=1) & np.all(
