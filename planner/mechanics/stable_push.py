@@ -412,14 +412,10 @@ class StablePushModel:
             q, dq = q[None], dq[None]
         if sliding and q.ndim == 2 and dq.any(axis=1).all():
             # No finger point sticks (the patch is continuous, every motion moves).
-            if len(q) > _ONE_BY_ONE:
-                ok, pushes = self._sliding_batch(q, dq)
-            else:
-                rows = [
-                    self._sliding_one(*a, *b) for a, b in zip(q.tolist(), dq.tolist(), strict=True)
-                ]
-                ok = np.array([r[0] for r in rows])
-                pushes = np.array([r[1] for r in rows])
+            if len(q) <= _ONE_BY_ONE:
+                rows = zip(q.tolist(), dq.tolist(), strict=True)
+                return np.array([self._pushers_one(*a, *b) for a, b in rows], dtype=bool)
+            ok, pushes = self._sliding_batch(q, dq)
         else:
             ok = self._friction_feasible(q, dq)
             if not self.must_push:
@@ -435,6 +431,18 @@ class StablePushModel:
             ok[rows] &= ~(idle[rows] & held[:, None])
         return ok
 
+    def _pushers_one(
+        self, x: float, z: float, theta: float, dx: float, dz: float, dt: float
+    ) -> list[bool]:
+        """:meth:`feasible_pushers` for one pose and nonzero motion on the continuous
+        patch, on Python floats."""
+        ok, pushes = self._sliding_one(x, z, theta, dx, dz, dt)
+        if not self.must_push or all(p or not o for o, p in zip(ok, pushes, strict=True)):
+            return ok
+        # Only where the grasp alone holds the object at rest is resting a solution.
+        held = bool(self.hold_margins(np.array([[x, z, theta]]))[0] >= 0.0)
+        return [o and (p or not held) for o, p in zip(ok, pushes, strict=True)]
+
     def feasible_steps(self, q: Array, dq: Array) -> Array:
         """(B, P) flags: is the step from q to q + dq a stable push with pusher p all the
         way, checked at both of its ends (:meth:`feasible_pushers` with the step's motion
@@ -449,17 +457,25 @@ class StablePushModel:
         dq = np.atleast_2d(np.asarray(dq, dtype=float))
         if dq.shape[0] != q.shape[0]:
             dq = np.broadcast_to(dq, q.shape)
+        if self.continuous and q.shape == (1, 3) and dq.shape == (1, 3) and dq.any():
+            # One step (steering's proposals), on floats: nothing to share, and the end
+            # is asked only if some pusher makes the step at its start.
+            (x, z, t), (dx, dz, dt) = q[0].tolist(), dq[0].tolist()
+            ok = self._pushers_one(x, z, t, dx, dz, dt)
+            if any(ok):
+                end = self._pushers_one(x + dx, z + dz, t + dt, dx, dz, dt)
+                ok = [a and b for a, b in zip(ok, end, strict=True)]
+            return np.array([ok], dtype=bool)
         at_start = self.feasible_pushers(q, dq)
         end = q + dq
-        if len(q) == 1:  # one step (steering's proposals): nothing to share
+        if len(q) == 1:  # one step: nothing to share
             if at_start.any():
                 at_start = at_start & self.feasible_pushers(end, dq)
             return at_start
         shared = np.zeros(len(q), dtype=bool)
-        if len(q) > 1:
-            shared[:-1] = np.all(np.abs(end[:-1] - q[1:]) <= 1e-12, axis=1) & np.all(
-                np.abs(dq[:-1] - dq[1:]) <= 1e-15, axis=1
-            )
+        shared[:-1] = np.all(np.abs(end[:-1] - q[1:]) <= 1e-12, axis=1) & np.all(
+            np.abs(dq[:-1] - dq[1:]) <= 1e-15, axis=1
+        )
         at_end = np.zeros_like(at_start)
         at_end[:-1][shared[:-1]] = at_start[1:][shared[:-1]]
         # A step no pusher makes at its start needs no verdict at its end.
