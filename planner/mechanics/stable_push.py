@@ -468,10 +468,6 @@ class StablePushModel:
             return np.array([ok], dtype=bool)
         at_start = self.feasible_pushers(q, dq)
         end = q + dq
-        if len(q) == 1:  # one step: nothing to share
-            if at_start.any():
-                at_start = at_start & self.feasible_pushers(end, dq)
-            return at_start
         shared = np.zeros(len(q), dtype=bool)
         shared[:-1] = np.all(np.abs(end[:-1] - q[1:]) <= 1e-12, axis=1) & np.all(
             np.abs(dq[:-1] - dq[1:]) <= 1e-15, axis=1
