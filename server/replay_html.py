@@ -76,8 +76,8 @@ class ReplayGate:
         self._lock = threading.Lock()
         self._waiting = 0
 
-    def _busy(self) -> str:
-        return f"the replay builder is busy ({self.slots} at once)"
+    def _busy(self, detail: str = "") -> str:
+        return f"the replay builder is busy ({self.slots} at once{detail})"
 
     def take_now(self) -> contextlib.ExitStack:
         """A slot now, held until the returned stack is closed (``with``); raises
@@ -101,10 +101,8 @@ class ReplayGate:
         if not self._free.acquire(blocking=False):
             with self._lock:
                 if self._waiting >= self.queue:
-                    raise ReplayBusy(
-                        f"{self._busy()[:-1]}, {self._waiting} waiting, at most "
-                        f"{self.queue}): try again shortly"
-                    )
+                    detail = f", {self._waiting} waiting, at most {self.queue}"
+                    raise ReplayBusy(f"{self._busy(detail)}: try again shortly")
                 self._waiting += 1
             try:
                 deadline = asyncio.get_running_loop().time() + self.wait_s
