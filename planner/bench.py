@@ -21,6 +21,9 @@ from planner.plan import Plan, patch_clearance, recheck, rest_checks
 from planner.planning import plan_regrasp
 from planner.scenario import Scenario, load_scenario
 
+MAX_TRIALS = 1000
+"""--trials: seeds per Table II regrasp at most."""
+
 # (built-in scenario, paper's median planning time in s; None: not in Table II)
 TABLE_II: list[tuple[str, float | None]] = [
     ("square-prism-offset-low-friction", 2.83),
@@ -153,8 +156,12 @@ def run_bench(args: argparse.Namespace) -> int:
         return run_random_bench(args)
     names = args.only or [name for name, _ in TABLE_II]
     paper = dict(TABLE_II)
-    if args.trials < 1:
-        print("prepush bench: error: --trials must be at least 1", file=sys.stderr)
+    if not 1 <= args.trials <= MAX_TRIALS:
+        print(
+            f"prepush bench: error: --trials: must be 1 to {MAX_TRIALS} per regrasp, "
+            f"not {args.trials}",
+            file=sys.stderr,
+        )
         return 2
     verify = None
     if args.verify:

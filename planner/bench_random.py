@@ -29,12 +29,13 @@ import zlib
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from pydantic import TypeAdapter, ValidationError
 
 from planner.bench import load_models, show_progress
 from planner.mechanics.stable_push import StablePushModel
 from planner.plan import recheck
 from planner.planning import plan_regrasp
-from planner.scenario import Scenario, builtin_names, patch_on_profile
+from planner.scenario import Scenario, Seed, TimeLimit, builtin_names, patch_on_profile
 
 
 def random_goals(
@@ -163,11 +164,29 @@ def format_random_table(rows: dict[tuple[str, str], list[RandomTrial]], verify: 
     return "\n".join(lines)
 
 
+MAX_GOALS = 1000
+"""--random: goals per scenario at most."""
+
+
+def bad_arguments(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``--random``, ``--budget`` or ``--goal-seed``, naming the flag
+    (the budget and the seed by the scenario's own bounds on a plan's time limit and
+    seed), or None."""
+    if not 1 <= args.random <= MAX_GOALS:
+        return f"--random: must be 1 to {MAX_GOALS} goals per scenario, not {args.random}"
+    checks = (("--budget", TimeLimit, args.budget), ("--goal-seed", Seed, args.goal_seed))
+    for flag, kind, value in checks:
+        try:
+            TypeAdapter(kind).validate_python(value)
+        except ValidationError as e:
+            return f"{flag}: {e.errors()[0]['msg'].removeprefix('Value error, ')}, not {value}"
+    return None
+
+
 def run_random_bench(args: argparse.Namespace) -> int:
-    if args.random < 1 or not args.budget > 0:
-        print(
-            "prepush bench: error: --random must be at least 1, --budget positive", file=sys.stderr
-        )
+    problem = bad_arguments(args)
+    if problem is not None:
+        print(f"prepush bench: error: {problem}", file=sys.stderr)
         return 2
     names = args.only or builtin_names()
     steers = args.steer or [None]
@@ -183,8 +202,13 @@ def run_random_bench(args: argparse.Namespace) -> int:
     loaded = load_models(names)
     if loaded is None:
         return 2
-    for name, (scenario, model) in zip(names, loaded, strict=True):
-        for k, goal in enumerate(random_goals(scenario, args.random, seed=args.goal_seed)):
+    try:
+        goals = [random_goals(sc, args.random, seed=args.goal_seed) for sc, _ in loaded]
+    except ValueError as e:  # a scenario with too little in-grasp room for that many
+        print(f"prepush bench: error: --random: {e}", file=sys.stderr)
+        return 2
+    for name, (scenario, model), todo in zip(names, loaded, goals, strict=True):
+        for k, goal in enumerate(todo):
             for steer in steers:
                 show_progress(done, total, f"{name} goal {k} {steer or ''}")
                 trial, plan = run_random_trial(scenario, model, k, goal, steer, args.budget)

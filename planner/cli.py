@@ -283,7 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plan)
 
     p = sub.add_parser("bench", help="plan the paper's Table II regrasps N times each")
-    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--trials", type=int, default=10, help="seeds per regrasp, 1 to 1000")
     p.add_argument("--json", metavar="FILE")
     p.add_argument(
         "--verify",
@@ -299,9 +299,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--random",
         type=int,
         metavar="N",
-        help="instead of Table II: N random in-grasp goals per built-in (time to first plan)",
+        help="instead of Table II: N random in-grasp goals per built-in (time to first "
+        "plan), 1 to 1000",
     )
-    p.add_argument("--budget", type=float, default=5.0, metavar="S", help="--random: s per goal")
+    p.add_argument(
+        "--budget", type=float, default=5.0, metavar="S", help="--random: s per goal, up to 3600"
+    )
     p.add_argument("--goal-seed", type=int, default=0, help="--random: seed of the goals")
     p.add_argument(
         "--steer",
