@@ -124,6 +124,8 @@ def main() -> int:
         "--table2", type=int, default=0, metavar="ROUNDS", help="Table II's seeds instead"
     )
     args = parser.parse_args()
+    if args.table2 < 0 or not 1 <= args.goals <= 1000:
+        parser.error("--table2 ROUNDS must be 0 (off) or more, --goals 1 to 1000")
     trees = [str(Path(t).resolve()) for t in args.trees]
     if args.only is None:
         sys.path.insert(0, trees[-1])
