@@ -640,6 +640,80 @@ def test_a_steered_branch_never_switches_past_max_switch_overs(limit):
             assert result.found and switch_overs(result.labels) == 1
 
 
+def banded_motion_valid(q, dq):
+    """Label 0 steps with dx > 0 anywhere; label 1 steps with dz >= 0 too, but not from a
+    start with x in an odd 1.5 mm band: along a line in +x their verdicts differ."""
+    q, dq = np.atleast_2d(q), np.atleast_2d(dq)
+    odd = np.floor(q[:, 0] / 1.5e-3).astype(int) % 2 == 1
+    return np.stack([dq[:, 0] > 0, (dq[:, 0] > 0) & (dq[:, 1] >= 0) & ~odd], axis=1)
+
+
+def test_line_behind_gives_the_edge_checks_verdicts():
+    """optimEdge does not re-check an edge from a node behind the parent on the line the
+    new step continues: split into unit steps it is that line's steps, whose verdicts
+    the tree keeps. For every node, and every node behind its step on its line, those
+    and-ed verdicts are what checking the edge gives, label by label; with label 1
+    refused in alternate bands, some edges are feasible with label 0 only."""
+    settings = TRRTSettings(
+        rho=0.01,
+        max_switch_overs=99,
+        bounds_low=(0.0, 0.0, 0.0),
+        bounds_high=(0.01, 0.004, 0.0),
+        max_iterations=300,
+        goal_bias=0.3,
+    )
+    core = TRRTStar(banded_motion_valid, wedge_valid, 2, settings)
+    tree = core.plan(np.zeros(3), np.array([0.01, 0.002, 0.0])).tree
+    compared, refused = 0, 0
+    for i in range(1, tree.size):
+        if tree.grown_from[i] < 0:
+            continue
+        behind = core._line_behind(tree, int(tree.grown_from[i]), tree.q[i], tree.step_ok[i])
+        for n, labels in behind.items():
+            assert labels == core._edge_labels(tree.q[n][None], tree.q[i][None])[0].tolist()
+            compared += 1
+            refused += labels == [True, False]
+    assert compared > 20 and refused > 0
+
+
+def test_the_line_behinds_verdicts_change_no_tree():
+    """The T-shape's Table II search grows the same tree, node for node and arrival for
+    arrival, whether optimEdge checks the edges from behind the parent's line or takes
+    the line's verdicts, with fewer unit steps checked."""
+    s = load_scenario("t-shape")
+    model = StablePushModel(s, margin=s.spec.planner.margin)
+    asked = [0]
+    check = model.feasible_steps
+
+    def counted(q, dq):
+        asked[0] += len(np.atleast_2d(q))
+        return check(q, dq)
+
+    trees, steps = [], []
+    search = TRRTStar.plan
+
+    def kept(core, *args):
+        result = search(core, *args)
+        trees.append(result.tree)
+        return result
+
+    for reuse in (True, False):
+        asked[0] = 0
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(model, "feasible_steps", counted)
+            mp.setattr(TRRTStar, "plan", kept)
+            if not reuse:
+                mp.setattr(TRRTStar, "_line_behind", lambda *a: {})
+            assert plan_regrasp(s, model=model, seed=0, time_limit=60.0).found
+        steps.append(asked[0])
+    (a, b) = trees
+    assert a.size == b.size > 40
+    n = a.size
+    assert np.array_equal(a.q[:n], b.q[:n]) and np.array_equal(a.parent[:n], b.parent[:n])
+    assert np.array_equal(a.cost[:n], b.cost[:n])
+    assert steps[0] < 0.8 * steps[1]
+
+
 def test_cli_plan_writes_a_plan_and_reports(tmp_path):
     out = tmp_path / "p.json"
     run = run_prepush(

@@ -122,7 +122,10 @@ class Tree:
     """Nodes in flat numpy arrays grown by doubling, so memory stays proportional to size.
 
     Per node i and label l: ``cost[i, l]`` (inf if not reached with l), ``parent[i, l]``
-    and ``parent_label[i, l]``, ``switches[i, l]`` along that path.
+    and ``parent_label[i, l]``, ``switches[i, l]`` along that path. Per node, the unit step
+    it was grown by: from node ``grown_from[i]`` (-1: none, or not a checked unit step),
+    feasible with the labels ``step_ok[i]`` (P,) (every label's verdict, before an
+    extension narrows them).
     """
 
     def __init__(self, labels: int, capacity: int = 1024):
@@ -134,6 +137,8 @@ class Tree:
         self.switches = np.zeros((capacity, labels), dtype=np.int64)
         self.rest = np.ones(capacity, dtype=bool)
         """Per node: may the label change here (``rest_valid``)?"""
+        self.grown_from = np.full(capacity, -1, dtype=np.int64)
+        self.step_ok = np.zeros((capacity, labels), dtype=bool)
         self.children: dict[tuple[int, int], list[tuple[int, int]]] = {}
         self.size = 0
 
@@ -146,9 +151,11 @@ class Tree:
             ("parent", -1),
             ("parent_label", NO_LABEL),
             ("switches", 0),
+            ("grown_from", -1),
+            ("step_ok", False),
         ):
             old = getattr(self, name)
-            new = np.full((n, self.labels), fill, dtype=old.dtype)
+            new = np.full((n, *old.shape[1:]), fill, dtype=old.dtype)
             new[: len(old)] = old
             setattr(self, name, new)
 
@@ -620,7 +627,7 @@ class TRRTStar:
             if not valid[j]:
                 self.stats["grasp_lost"] += 1
                 break
-            labels = feasible[j]
+            step_ok = labels = feasible[j]
             if only is not None:
                 labels = labels & (np.arange(self.labels) == only)
             if not labels.any():
@@ -632,7 +639,9 @@ class TRRTStar:
             if rest is None:
                 rest = self._rests(chain[base + 1 : checked + 1])
             self.stats["steps_added"] += 1
-            parent = self._connect(tree, run.nn, parent, chain[k + 1], labels, bool(rest[j]))
+            parent = self._connect(
+                tree, run.nn, parent, chain[k + 1], labels, bool(rest[j]), step_ok
+            )
             added.append(parent)
             if tree.size >= s.max_nodes:
                 break
@@ -711,7 +720,8 @@ class TRRTStar:
             # make no plan the search may stop at.
             leave, _, sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])
             ok = allowed & self._within_switch_limit(tree, parent, current, sw)
-            labels = feasible[at] & ok
+            step_ok = feasible[at]
+            labels = step_ok & ok
             at += 1
             if not labels.any():
                 # Off the line: the next straight step starts a new one.
@@ -730,7 +740,8 @@ class TRRTStar:
                     break
                 dq = step * (length / s.step)
                 # Every label that can make the step (and the shortened last one).
-                labels = self.motion_valid(q, dq)[0] & ok
+                step_ok = self.motion_valid(q, dq)[0]
+                labels = step_ok & ok
                 if not labels.any():
                     self.stats["not_stable"] += 1
                     break
@@ -757,7 +768,7 @@ class TRRTStar:
                     line_rest = self._rests(points[1:])
                 rest = bool(line_rest[on_line])
             self.stats["steps_added"] += 1
-            parent = self._connect(tree, run.nn, parent, q_new, labels, rest)
+            parent = self._connect(tree, run.nn, parent, q_new, labels, rest, step_ok)
             added.append(parent)
             q, cost = q_new, new_cost
             if current < 0 or not labels[current]:
@@ -958,10 +969,13 @@ class TRRTStar:
         q_new: Array,
         labels: Array,
         rest: bool | None = None,
+        step_ok: Array | None = None,
     ) -> int:
         """optimEdge, add the node, rewire (RRT*), per label. ``labels`` (P,) are those
-        with which the step from ``parent`` is feasible; ``rest``: ``rest_valid`` at
-        q_new, if already known. Returns the new node."""
+        with which the step from ``parent`` may be taken; ``rest``: ``rest_valid`` at
+        q_new, if already known; ``step_ok`` (P,): every label's verdict on the step, if
+        it is a checked one (an extension may take fewer labels than can make it).
+        Returns the new node."""
         s = self.s
         near = nn.near(q_new, s.near_radius, s.near_count)
         # A zero-length edge is no push (and a static check is the most expensive one);
@@ -1011,12 +1025,23 @@ class TRRTStar:
                 for c in range(1, len(cand))
                 if any(b < lim for b, lim in zip(bound[c], limit, strict=True))
             ]
+        if worth and step_ok is not None:
+            # Near nodes behind the parent on the line the step continues: their edges'
+            # sub-steps are that line's steps, whose verdicts are at hand.
+            behind = self._line_behind(tree, parent, q_new, step_ok)
+            for c in worth:
+                if cand[c] in behind:
+                    ok[c] = behind[cand[c]]
+            worth = [c for c in worth if cand[c] not in behind]
         if worth:
             ends = np.repeat(q_new[None], len(worth), axis=0)
             starts = tree.q[[cand[c] for c in worth]]
             for c, row in zip(worth, self._edge_labels(starts, ends).tolist(), strict=True):
                 ok[c] = row
         i = tree.add(q_new, rest)
+        if step_ok is not None:
+            tree.grown_from[i] = parent
+            tree.step_ok[i] = step_ok
         nn.add(q_new)
         for lab in range(self.labels):
             # The first cheapest feasible candidate (np.argmin's tie rule).
@@ -1029,6 +1054,32 @@ class TRRTStar:
         if len(near):
             self._rewire(tree, i, near)
         return i
+
+    def _line_behind(
+        self, tree: Tree, parent: int, q_new: Array, step_ok: Array
+    ) -> dict[int, list[bool]]:
+        """The nodes n behind ``parent`` on the straight line of unit steps that the step
+        parent -> q_new (verdicts ``step_ok`` (P,)) continues, within the near radius:
+        {n: (P,) labels with which the edge n -> q_new is feasible}. Split into unit steps
+        (:meth:`_edge_labels`), that edge is the line's steps from n on, so its verdict
+        is theirs and-ed together; the tree keeps each node's step verdicts
+        (``Tree.step_ok``)."""
+        s = self.s
+        dq = q_new - tree.q[parent]
+        tol = 1e-9 * s.step
+        out: dict[int, list[bool]] = {}
+        if abs(float(self.distance(dq, np.zeros(3))) - s.step) > tol:
+            return out  # not a whole unit step: an edge behind would split elsewhere
+        ok = step_ok.copy()
+        node = parent
+        for _ in range(int(s.near_radius / s.step) + 1):
+            prev = int(tree.grown_from[node])
+            if prev < 0 or np.abs((tree.q[node] - tree.q[prev] - dq) * self.scale).max() > tol:
+                break
+            ok &= tree.step_ok[node]
+            out[prev] = ok.tolist()
+            node = prev
+        return out
 
     def _arrivals(
         self, cost: list[list[float]], switches: list[list[int]], rest: list[bool]
