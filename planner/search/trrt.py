@@ -377,19 +377,13 @@ class TRRTStar:
         costs (..., P): keep the label, or switch over from the cheapest one where the
         node allows it (``rest`` (...,) bool, see ``rest_valid``).
         Returns (cost (..., P), parent label (..., P), switches (..., P))."""
+        if cost.ndim == 1:  # one node, the common case: on floats
+            one = self._arrival_one(cost.tolist(), switches.tolist(), bool(rest))
+            return tuple(np.array(a) for a in one)  # type: ignore[return-value]
         # The cheapest label m to switch over from; every label either keeps its own cost
         # or takes m's plus a switch-over, whichever is less (its own on a tie).
         # (Plain indexing rather than take_along_axis: these arrays are tiny and the
         # generic helper costs more than the arithmetic.)
-        if cost.ndim == 1:  # one node, the common case
-            m1 = int(cost.argmin())
-            switched1 = cost[m1] + (self.s.switch_cost if rest else math.inf)
-            keep = cost <= switched1
-            return (
-                np.where(keep, cost, switched1),
-                np.where(keep, self._label_index, m1),
-                np.where(keep, switches, switches[m1] + 1),
-            )
         flat_cost = cost.reshape(-1, self.labels)
         rows = np.arange(len(flat_cost))
         m = flat_cost.argmin(axis=1)
@@ -986,8 +980,8 @@ class TRRTStar:
         # The candidates' rows are a few numbers each (C <= near_count + 1, P labels):
         # they are handled as Python lists, where numpy's per-call cost would dominate.
         length = self.distance(tree.q[cand], q_new).tolist()
-        leave, from_label, sw = self._arrivals(
-            tree.cost[cand].tolist(), tree.switches[cand].tolist(), tree.rest[cand].tolist()
+        leave, from_label, sw = (
+            a.tolist() for a in self.arrival(tree.cost[cand], tree.switches[cand], tree.rest[cand])
         )
         # (C, P) the cost of arriving with each label, if the edge is feasible.
         bound = [
@@ -1081,28 +1075,26 @@ class TRRTStar:
             node = prev
         return out
 
-    def _arrivals(
-        self, cost: list[list[float]], switches: list[list[int]], rest: list[bool]
-    ) -> tuple[list[list[float]], list[list[int]], list[list[int]]]:
-        """:meth:`arrival` for a few nodes' rows as Python lists (the same arithmetic and
-        tie rules): per node, the cheapest way to leave with each label."""
-        leave, from_label, sw = [], [], []
-        switch = self.s.switch_cost
-        for row, sws, r in zip(cost, switches, rest, strict=True):
-            m = row.index(min(row))
-            switched = row[m] + (switch if r else math.inf)
-            keep = [c <= switched for c in row]
-            leave.append([c if k else switched for c, k in zip(row, keep, strict=True)])
-            from_label.append([lab if k else m for lab, k in enumerate(keep)])
-            sw.append([n if k else sws[m] + 1 for n, k in zip(sws, keep, strict=True)])
-        return leave, from_label, sw
+    def _arrival_one(
+        self, cost: list[float], switches: list[int], rest: bool
+    ) -> tuple[list[float], list[int], list[int]]:
+        """:meth:`arrival` for one node's row, on Python floats (the same arithmetic and
+        tie rules; for one row numpy's per-call cost is most of the time)."""
+        m = cost.index(min(cost))
+        switched = cost[m] + (self.s.switch_cost if rest else math.inf)
+        keep = [c <= switched for c in cost]
+        return (
+            [c if k else switched for c, k in zip(cost, keep, strict=True)],
+            [lab if k else m for lab, k in enumerate(keep)],
+            [n if k else switches[m] + 1 for n, k in zip(switches, keep, strict=True)],
+        )
 
     def _rewire(self, tree: Tree, i: int, near: np.ndarray) -> None:
         """Re-parent near nodes (per label) through the new node i when that is cheaper
         and feasible; their subtrees' costs shift by the same amount."""
         s = self.s
-        (leave,), (from_label,), (sw,) = self._arrivals(
-            [tree.cost[i].tolist()], [tree.switches[i].tolist()], [bool(tree.rest[i])]
+        leave, from_label, sw = self._arrival_one(
+            tree.cost[i].tolist(), tree.switches[i].tolist(), bool(tree.rest[i])
         )
         length = self.distance(tree.q[i], tree.q[near]).tolist()
         # (C, P) the near nodes' costs through i, per label.
