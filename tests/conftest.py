@@ -339,6 +339,22 @@ def wait_for_batch(client: httpx.Client, batch_id: str, timeout: float = 240.0) 
         time.sleep(0.1)
 
 
+def health(server, **params) -> dict:
+    """``/api/health``'s answer (``params``: its query, ``lag_since`` for one)."""
+    r = httpx.get(f"{server.url}/api/health", params=params, timeout=60)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def loop_lag_since(server, tick: int) -> float:
+    """The server's own worst event-loop lag since its probe's ``tick``, ms (not this
+    client's timings, which a loaded machine inflates)."""
+    time.sleep(0.2)  # a few probe ticks: a stall just ended is recorded
+    loop = health(server, lag_since=tick)["loop"]
+    assert loop["tick"] > tick and loop["worst_since_ms"] is not None, loop
+    return loop["worst_since_ms"]
+
+
 def read_events(client: httpx.Client, path: str, timeout: float = 60.0) -> list[tuple[str, dict]]:
     """Read a server-sent event stream to its end: [(event, data), ...]."""
     import json

@@ -12,7 +12,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from conftest import FINAL, QUICK, UNREACHABLE, serve_process, wait_for_job
+from conftest import FINAL, QUICK, UNREACHABLE, health, loop_lag_since, serve_process, wait_for_job
 
 from planner.scenario import load_scenario
 
@@ -110,24 +110,16 @@ def test_large_profiles_do_not_stall_the_server(server, api):
                 for path in ("/api/check", "/api/plans"):
                     answers.append(c.post(path, content=json.dumps(body), headers=JSON))
 
-    def loop_report(**params) -> dict:
-        r = httpx.get(f"{server.url}/api/health", params=params, timeout=60)
-        assert r.status_code == 200, r.text
-        return r.json()["loop"]
-
     bad = httpx.get(f"{server.url}/api/health", params={"lag_since": -1}, timeout=60)
     assert bad.status_code == 422 and "lag_since" in bad.text, bad.text
-    tick = loop_report()["tick"]
+    tick = health(server)["loop"]["tick"]
     sender = threading.Thread(target=send)
     sender.start()
     while sender.is_alive():
-        loop_report()
+        health(server)
         time.sleep(0.02)
     sender.join()
-    time.sleep(0.2)  # a few probe ticks: a stall at the very end is recorded too
-    loop = loop_report(lag_since=tick)
-    assert loop["tick"] > tick
-    assert loop["worst_since_ms"] is not None and loop["worst_since_ms"] < 1000, loop
+    assert loop_lag_since(server, tick) < 1000
     for r in answers:
         assert r.status_code in (413, 422), r.text
         if r.status_code == 422:

@@ -9,11 +9,10 @@ from __future__ import annotations
 import copy
 import json
 import math
-import time
 
 import httpx
 import pytest
-from conftest import QUICK, serve_process
+from conftest import QUICK, health, loop_lag_since, serve_process
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -35,21 +34,6 @@ def probe(server):
     """The server's event-loop tick when the module starts (``/api/health``'s ``loop``):
     :func:`loop_lag_since` gives the worst lag since then."""
     return health(server)["loop"]["tick"]
-
-
-def health(server, **params) -> dict:
-    r = httpx.get(f"{server.url}/api/health", params=params, timeout=30)
-    assert r.status_code == 200, r.text
-    return r.json()
-
-
-def loop_lag_since(server, tick: int) -> float:
-    """The server's own worst event-loop lag since ``tick``, ms (not this client's timings,
-    which a loaded machine inflates)."""
-    time.sleep(0.2)  # a few probe ticks: a stall just ended is recorded
-    worst = health(server, lag_since=tick)["loop"]["worst_since_ms"]
-    assert worst is not None
-    return worst
 
 
 def _inline() -> dict:
