@@ -176,6 +176,27 @@ def test_external_cluster_batch_equals_embedded_sweep(cluster, server_factory, t
         assert plan["seed"] == SWEEP["seed"] + job_id["index"] % 10
 
 
+def _worker_mid_job(cluster: Cluster, api: httpx.Client, at_most: float) -> subprocess.Popen:
+    """The `dask worker` process whose job (the scheduler's task ``plan-<job>-...``)
+    started at most ``at_most`` s ago, once there is one: killed now, it dies mid-job,
+    not between two (where Dask would have nothing to run again)."""
+    import distributed
+
+    deadline = time.monotonic() + 120
+    with distributed.Client(cluster.address, timeout=10) as client:
+        names = {a: w["name"] for a, w in client.scheduler_info()["workers"].items()}
+        while True:
+            for address, keys in client.processing().items():
+                if len(keys) != 1 or not str(keys[0]).startswith("plan-"):
+                    continue
+                job = api.get(f"/api/plans/{str(keys[0])[5:].rsplit('-', 1)[0]}").json()
+                started = job.get("started_at")
+                if job.get("status") == "running" and time.time() - started < at_most:
+                    return cluster.workers[int(str(names[address])[1:])]
+            assert time.monotonic() < deadline, "no worker started a job"
+            time.sleep(0.02)
+
+
 def test_killed_worker_mid_batch_loses_nothing(cluster, server_factory, tmp_path):
     """SIGKILL one of the two `dask worker` processes while the batch runs: Dask runs its
     task again on the other, every job ends done exactly once."""
@@ -184,7 +205,8 @@ def test_killed_worker_mid_batch_loses_nothing(cluster, server_factory, tmp_path
     body = {**UNREACHABLE, "time_limit": 0.6, "goals": [UNREACHABLE["goal"]] * 12}
     body.pop("goal")
     batch = _batch(api, body)
-    # Kill a worker while both are busy and work is still queued.
+    # Kill a worker while both are busy and work is still queued: one whose job (0.6 s of
+    # planning) started under 0.2 s ago.
     deadline = time.monotonic() + 120
     while True:
         s = api.get(f"/api/batches/{batch['id']}").json()["summary"]["by_status"]
@@ -192,7 +214,7 @@ def test_killed_worker_mid_batch_loses_nothing(cluster, server_factory, tmp_path
             break
         assert time.monotonic() < deadline, s
         time.sleep(0.05)
-    victim = cluster.workers[0]
+    victim = _worker_mid_job(cluster, api, at_most=0.2)
     victim.kill()
     victim.wait(10)
     done = wait_for_batch(api, batch["id"])
