@@ -978,7 +978,8 @@ class TRRTStar:
         near = near[(near != parent) & (gap > 1e-6 * s.step)]
         cand = [parent, *near.tolist()]
         # The candidates' rows are a few numbers each (C <= near_count + 1, P labels):
-        # they are handled as Python lists, where numpy's per-call cost would dominate.
+        # their arrivals come from one numpy call, the rest is on Python lists, where
+        # numpy's per-call cost would dominate.
         length = self.distance(tree.q[cand], q_new).tolist()
         leave, from_label, sw = (
             a.tolist() for a in self.arrival(tree.cost[cand], tree.switches[cand], tree.rest[cand])
