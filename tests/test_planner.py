@@ -654,13 +654,8 @@ def test_line_behind_gives_the_edge_checks_verdicts():
     the tree keeps. For every node, and every node behind its step on its line, those
     and-ed verdicts are what checking the edge gives, label by label; with label 1
     refused in alternate bands, some edges are feasible with label 0 only."""
-    settings = TRRTSettings(
-        rho=0.01,
-        max_switch_overs=99,
-        bounds_low=(0.0, 0.0, 0.0),
-        bounds_high=(0.01, 0.004, 0.0),
-        max_iterations=300,
-        goal_bias=0.3,
+    settings = dataclasses.replace(
+        WEDGE_SETTINGS, bounds_high=(0.01, 0.004, 0.0), max_iterations=300, goal_bias=0.3
     )
     core = TRRTStar(banded_motion_valid, wedge_valid, 2, settings)
     tree = core.plan(np.zeros(3), np.array([0.01, 0.002, 0.0])).tree
