@@ -83,6 +83,12 @@ def start_workers(trees: list[str], worker: str) -> list[subprocess.Popen]:
     ]
 
 
+def stop_workers(workers: list[subprocess.Popen]) -> None:
+    for w in workers:
+        w.stdin.close()  # type: ignore[union-attr]
+        w.wait()
+
+
 def ask(worker: subprocess.Popen, line: str) -> list[float]:
     worker.stdin.write(line + "\n")  # type: ignore[union-attr]
     worker.stdin.flush()  # type: ignore[union-attr]
@@ -110,9 +116,7 @@ def table2(trees: list[str], names: list[str], rounds: int) -> None:
                 f"  cpu {cpu * 1e3:7.1f} ms  nodes {nodes:g}"
             )
         print(f"{'':34s} last / first: {medians[-1] / medians[0]:.3f}", flush=True)
-    for w in workers:
-        w.stdin.close()  # type: ignore[union-attr]
-        w.wait()
+    stop_workers(workers)
 
 
 def main() -> int:
@@ -161,9 +165,7 @@ def main() -> int:
             f"{statistics.median(b[:, 1]) / statistics.median(a[:, 1]):.3f}",
             flush=True,
         )
-    for w in workers:
-        w.stdin.close()  # type: ignore[union-attr]
-        w.wait()
+    stop_workers(workers)
     return 0
 
 
