@@ -301,8 +301,7 @@ class LiveScene:
         self._deadline = None
         self.worker.cancel()
         if self.status.get("state") == "planning":
-            self._set_status(state="stopping")
-            self._render_stats()
+            self._render_stats(state="stopping")
 
     def _start_plan(self) -> None:
         overrides: dict[str, Any] = {}
@@ -314,7 +313,8 @@ class LiveScene:
         self._cost_t, self._cost_v = [], []
         self.gui.cost_plot.visible = False
         self.gui.progress.value = 0.0
-        self._set_status(
+        self.objects.goal_verdict(None)
+        self._render_stats(
             job=self.job,
             state="planning",
             found=None,
@@ -330,8 +330,6 @@ class LiveScene:
             end_pose=None,
             threshold=None,
         )
-        self.objects.goal_verdict(None)
-        self._render_stats()
 
     def _on_worker(self, msg) -> None:
         kind, job, data = msg
@@ -342,8 +340,7 @@ class LiveScene:
         elif kind == "done":
             self._on_done(Plan.model_validate_json(data["plan"]), data["stopped_by"])
         elif kind == "error":
-            self._set_status(state="error", found=False, reason=str(data).splitlines()[-1])
-            self._render_stats()
+            self._render_stats(state="error", found=False, reason=str(data).splitlines()[-1])
 
     def _on_progress(self, p: dict) -> None:
         self.tree.add_edges(p["new_edges"], p["new_labels"])
@@ -358,14 +355,13 @@ class LiveScene:
                     np.asarray(self._cost_v[-500:]),
                 )
                 self.gui.cost_plot.visible = True
-        self._set_status(
+        self._render_stats(
             planning_time_s=p["elapsed"],
             nodes=p["nodes"],
             iterations=p["iteration"],
             switch_overs=p["best_switch_overs"],
             best_cost=p["best_cost"],
         )
-        self._render_stats()
 
     def _on_done(self, plan: Plan, stopped_by: str | None = None) -> None:
         self.plan = plan
@@ -402,20 +398,22 @@ class LiveScene:
         if not plan.found and not stopped:
             # a goal refused before any search (the planner's check) or not reached
             self.objects.goal_verdict("refused" if plan.iterations == 0 else "unreached", words)
-        # the state last: whoever polls sees 'finished' with the scene already updated
-        self._set_status(**final)
         self._edit_time = None
-        self._render_stats()
+        # published last: whoever polls sees 'finished' with the scene already updated
+        self._render_stats(**final)
 
-    def _render_stats(self) -> None:
-        self._set_status(reason_text=reason_words(self.status, self.scenario))
-        line = status_line(self.status)
+    def _render_stats(self, **changes) -> None:
+        """Show the status with ``changes`` applied, then publish it: whoever polls
+        ``state()`` never sees a state the status line and stats panel do not show yet."""
+        s = {**self.status, **changes}
+        s["reason_text"] = reason_words(s, self.scenario)
+        line = status_line(s)
         self.gui.status.content = line
         self.gui.status_over.content = line
-        self._render_table()
+        self._render_table(s)
+        self._set_status(**changes, reason_text=s["reason_text"])
 
-    def _render_table(self) -> None:
-        s = self.status
+    def _render_table(self, s: dict[str, Any]) -> None:
         state = s.get("state", "idle")
         if state == "finished":
             head = f"**finished** — {'plan found' if s.get('found') else 'no plan'}"
@@ -465,8 +463,7 @@ class LiveScene:
             if "goal" in changes and goal_why:
                 why = _first_clause(goal_why[0])
                 self.objects.refused_goal(changes["goal"], why)
-                self._set_status(goal_refused=why)
-                self._render_stats()
+                self._render_stats(goal_refused=why)
             return False
         self.gui.errors.content = ""
         self.objects.refused_goal(None, None)

@@ -27,6 +27,16 @@ def scene():
     s.stop()
 
 
+@pytest.fixture
+def restores(scene):
+    """For a test that edits the scenario: the built-in is loaded again afterwards, pass
+    or fail, so that one failure does not become the next test's."""
+    yield
+    job = scene.state()["job"]
+    scene.post("load", SCENARIO)
+    wait_finished(scene, job)
+
+
 def wait_finished(scene, after: int, timeout: float = 30.0) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -143,6 +153,7 @@ def test_edits_replan_and_bad_input_is_refused(scene):
     assert "upload refused" in scene.gui.errors.content
 
 
+@pytest.mark.usefixtures("restores")
 def test_pushers_goal_and_upload(scene):
     job = settled(scene)["job"]
     scene.post("pusher_edit", (0, {"friction": 0.8}))
@@ -237,6 +248,7 @@ def test_scrubbing_moves_the_plot_marker_and_speed_sets_the_pace(scene):
         assert f"rgb({r},{g},{b})" in key and f"<span>{name}</span>" in key
 
 
+@pytest.mark.usefixtures("restores")
 def test_refused_values_revert_and_clamps_show(scene):
     from server.scene_objects import perimeter
 
@@ -289,7 +301,7 @@ def test_refused_values_revert_and_clamps_show(scene):
     scene.gui.position.value = 999.0
     scene.gui.length.handle.value = "500"
     scene.post("commit", "length")
-    st = wait_finished(scene, job)
+    wait_finished(scene, job)
     assert "clamped" in scene.gui.errors.content
     assert scene.gui.position.value <= total + 1e-6
     length = float(scene.gui.length.handle.value)
@@ -297,8 +309,6 @@ def test_refused_values_revert_and_clamps_show(scene):
     shape = scene.scenario.spec.pushers[scene.gui.selected_index(scene.scenario)]
     seg = np.asarray(shape.segment)
     assert np.linalg.norm(seg[1] - seg[0]) * 1e3 == pytest.approx(length, abs=1e-3)
-    scene.post("load", SCENARIO)
-    wait_finished(scene, st["job"])
 
 
 def test_a_slider_shows_a_value_beyond_its_range(scene):
@@ -317,6 +327,7 @@ def test_a_slider_shows_a_value_beyond_its_range(scene):
         show_on_slider(h, before, 0.1, 20.0)
 
 
+@pytest.mark.usefixtures("restores")
 def test_outcome_in_words_stale_and_the_goal_verdict(scene):
     from server.scene_objects import GOAL_COLOR, GOAL_REFUSED_COLOR
 
@@ -391,10 +402,9 @@ def test_outcome_in_words_stale_and_the_goal_verdict(scene):
     wait_finished(scene, job)
     assert scene.objects.nodes.get("/goal_refused/ghost") is None
     assert "goal refused" not in scene.gui.status.content
-    scene.post("load", SCENARIO)
-    wait_finished(scene, scene.state()["job"])
 
 
+@pytest.mark.usefixtures("restores")
 def test_budget_spent_is_said_in_words(scene):
     job = settled(scene)["job"]
     pushers = scene.scenario.spec.model_dump(mode="json")["pushers"]
@@ -407,10 +417,9 @@ def test_budget_spent_is_said_in_words(scene):
     assert "no plan" in scene.gui.status.content
     assert "time" in scene.gui.status.content
     assert tuple(scene.objects.nodes.get("/goal/ghost").color) != (60, 200, 90)
-    scene.post("load", SCENARIO)
-    wait_finished(scene, st["job"])
 
 
+@pytest.mark.usefixtures("restores")
 def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
     job = settled(scene)["job"]
     scene.gui.start_x.handle.value = "3"
@@ -438,8 +447,6 @@ def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
     assert "cannot hold" in scene.gui.hold.content
     assert st["hold"]["start"] < 0
     assert "cannot hold" in scene.gui.status.content
-    scene.post("load", SCENARIO)
-    wait_finished(scene, st["job"])
 
 
 def test_replay_html_is_one_offline_file(scene):
@@ -452,20 +459,43 @@ def test_replay_html_is_one_offline_file(scene):
     assert "http://" not in html.split("__VISER_EMBED_DATA__")[1][:200]
 
 
+@pytest.mark.usefixtures("restores")
 def test_add_does_not_put_the_new_pusher_on_the_selected_one(scene):
     job = settled(scene)["job"]
     scene.post("select", None)  # the fields show the selected pusher's place
     time.sleep(0.3)
     before = [p.model_dump(mode="json") for p in scene.scenario.spec.pushers]
     scene.post("pusher_button", "Add")
-    st = wait_finished(scene, job)
+    wait_finished(scene, job)
     new = scene.scenario.spec.pushers[-1].model_dump(mode="json")
     geometry = [(p.get("segment"), p.get("point")) for p in before]
     assert (new.get("segment"), new.get("point")) not in geometry
-    scene.post("load", SCENARIO)
-    wait_finished(scene, st["job"])
 
 
+def test_a_published_state_is_already_on_screen(scene, monkeypatch):
+    """Whoever polls ``state()`` (the API, the tests, the other pages) never sees an
+    outcome the status line and stats panel do not show yet: each published state finds
+    its own words on screen."""
+    published = []
+    publish = scene._set_status
+
+    def spy(**kw):
+        if "state" in kw:
+            published.append((kw["state"], scene.gui.stats.content))
+        publish(**kw)
+
+    monkeypatch.setattr(scene, "_set_status", spy)
+    job = settled(scene)["job"]
+    scene.post("plan")
+    wait_finished(scene, job)
+    monkeypatch.undo()
+    states = [state for state, _ in published]
+    assert states[0] == "planning" and states[-1] == "finished"
+    for state, stats in published:
+        assert stats.startswith(f"**{state}"), (state, stats)
+
+
+@pytest.mark.usefixtures("restores")
 def test_the_status_line_says_what_blocked_the_search(scene):
     """A goal the pushers cannot reach (conftest.UNREACHABLE): the status line (and the
     stats panel) say where the tree stalled, in the planner's words, as the CLI and the
@@ -482,8 +512,6 @@ def test_the_status_line_says_what_blocked_the_search(scene):
     blocked = st["reason"].partition(": ")[2]
     assert "no plan" in scene.gui.status.content and blocked in scene.gui.status.content
     assert f"stopped by: {st['reason']}" in scene.gui.stats.content
-    scene.post("load", SCENARIO)
-    wait_finished(scene, st["job"])
 
 
 def test_export_says_busy_when_every_build_slot_is_taken(scene):
