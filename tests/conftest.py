@@ -278,6 +278,16 @@ def browser():
         b.close()
 
 
+@pytest.fixture(autouse=True)
+def _close_pages(request):
+    """A browser test's pages close when it ends: an open viser page keeps rendering (a
+    fifth of a core each in software WebGL), which slowed the module's later tests."""
+    yield
+    if "browser" in request.fixturenames:
+        for context in request.getfixturevalue("browser").contexts:
+            context.close()
+
+
 CHECK_ARGS = ("--pose", "0", "0", "0", "--motion", "0.001", "0", "0")
 """``prepush check`` arguments for a 1 mm push along +x from the start pose."""
 

@@ -65,13 +65,15 @@ def settled(server, after_job: int, timeout: float = 60.0) -> dict:
 
 
 def open_page(browser, url: str, width: int = 900, height: int = 560):
-    """A page on ``url`` with the probe's hook, once the scene's status has arrived."""
+    """A page on ``url`` with the probe's hook, once the scene's status has arrived, with
+    new plans played at 60 steps/s (the slider's top: a settled scene is a played plan)."""
     page = browser.new_page(viewport={"width": width, "height": height})
     page.add_init_script(path=str(HOOK))
     page.goto(url)
     # the stats table's line (the status line also sits in the Outcome window, which a
     # narrow page may show collapsed)
     page.get_by_text(re.compile(r"— (plan found|no plan) · job \d+")).wait_for(timeout=120_000)
+    type_into(page, "Speed (steps/s)", "60")
     return page
 
 

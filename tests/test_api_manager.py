@@ -83,6 +83,9 @@ def test_scene_false_imports_no_viser(tmp_path):
 
 
 def test_scene_true_without_scene_module_is_a_clear_error(tmp_path, monkeypatch):
+    import server
+
     monkeypatch.setitem(sys.modules, "server.scene", None)  # import now raises ImportError
+    monkeypatch.delattr(server, "scene", raising=False)  # (another test's import of it)
     with pytest.raises(SceneUnavailableError, match="--no-scene"):
         create_app(tmp_path / "x.db", scene=True)
