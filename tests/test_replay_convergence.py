@@ -119,3 +119,40 @@ def test_a_straight_push_has_the_same_margin_between_the_poses():
     assert push.path_margin.margin == pytest.approx(push.min_margin, abs=1e-9)
     assert push.path_margin.margin == pytest.approx(1 - SIDE_PUSH_NEEDS / 0.6, abs=0.02)
     assert r.verdict == "passed", r.reason
+
+
+def test_a_sticking_pushers_slip_is_the_friction_reference_lag():
+    """A sticking contact's friction rows follow MuJoCo's reference acceleration -b v_t
+    (b = 2 / (dmax timeconst) = 2 / (0.999 * 0.002 s)): each step keeps a fraction 1 - b dt
+    of a tangential velocity dv that a change of the face speed gives the contact, so it
+    drifts dt dv sum_{n>=1} (1 - b dt)^n = dv (1/b - dt) along the face. What the replay
+    reports as the slip of a push that sticks throughout is that lag, summed over its
+    speed ramps: it scales as 1/b - dt (0.499 ms at the default 0.5 ms step, 0.749 ms at
+    0.25 ms, a ratio of 1.501), and with a deadbeat reference (b = 1/dt) it is gone.
+
+    The plan: random goal 7 of the large rectangle (`prepush bench --random`), three pushes
+    with kinks, each more than 10% inside its cone at the planned poses and between them.
+    """
+    from planner.bench import load_models
+    from planner.bench_random import random_goals, run_random_trial
+
+    name = "rectangular-prism-large"
+    ((scenario, model),) = load_models([name])
+    trial, plan = run_random_trial(scenario, model, 7, random_goals(scenario, 8)[7], None, 5.0)
+    assert trial.planned
+
+    def slips(timestep: float, deadbeat: bool = False, margins: bool = False) -> np.ndarray:
+        cfg = ReplaySettings(
+            release=0.0, timestep=timestep, model_options={"deadbeat_pushers": deadbeat}
+        )
+        r = replay_plan(plan, cfg, margins=margins)
+        assert r.passed, r.reason
+        if margins:  # it sticks: inside the cone at the planned poses and between them
+            assert all(p.min_margin > 0.1 and p.path_margin.margin > 0.1 for p in r.pushes)
+        return np.array([p.max_slip_m for p in r.pushes])
+
+    lag = 0.999 * 0.002 / 2  # 1 / b, s
+    coarse, fine = slips(5e-4, margins=True), slips(2.5e-4)
+    assert coarse.max() > 4e-6  # a few um: the lag of a 16 mm/s face speed ramp
+    np.testing.assert_allclose(fine / coarse, (lag - 2.5e-4) / (lag - 5e-4), rtol=0.06)
+    assert slips(5e-4, deadbeat=True).max() < 0.15 * coarse.max()

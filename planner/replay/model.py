@@ -37,7 +37,8 @@ and physical numbers only, so that the replay is an independent check.
   loaded ones at their limit and the rest below, which moves nothing (one sticking
   sphere holds the rigid pusher). Slip accrues only when the total T/N is at the cone
   (and from the friction rows' velocity lag, about 8 um per speed ramp of a face point
-  moving at 16 mm/s). The verdict of a push that is clearly inside or outside the cone
+  moving at 16 mm/s at the default step; ``dv (1/b - dt)`` for a change dv of the face
+  speed, see :func:`model_xml`'s ``deadbeat_pushers``). The verdict of a push that is clearly inside or outside the cone
   does not depend on the count or the timestep; the slip of one that leaves the cone
   for part of a step does (MuJoCo's soft sliding contact pushes the pusher off), which is
   why the replay also reports the mechanics' margin between the planned poses
@@ -264,11 +265,13 @@ def _box_about_y(center: Array, along: Array, half_along: float, half_across: fl
     )
 
 
-def _pair(g1: str, g2: str, mu: float) -> str:
+def _pair(g1: str, g2: str, mu: float, **extra) -> str:
     if mu < MIN_FRICTION:
         return f"<pair {_attrs(geom1=g1, geom2=g2, condim=1, solref=SOLREF, solimp=SOLIMP)}/>"
     friction = _vec(mu, mu, 1e-3, 1e-4, 1e-4)
-    attrs = _attrs(geom1=g1, geom2=g2, condim=3, friction=friction, solref=SOLREF, solimp=SOLIMP)
+    attrs = _attrs(
+        geom1=g1, geom2=g2, condim=3, friction=friction, solref=SOLREF, solimp=SOLIMP, **extra
+    )
     return f"<pair {attrs}/>"
 
 
@@ -282,8 +285,16 @@ def model_xml(
     independent_pads: bool = True,
     pusher_y_joint: bool = True,
     timestep: float = TIMESTEP,
+    deadbeat_pushers: bool = False,
 ) -> str:
-    """The MJCF text of the scenario's model (see the module docstring)."""
+    """The MJCF text of the scenario's model (see the module docstring).
+
+    ``deadbeat_pushers``: the pusher pairs' friction rows take the reference acceleration
+    ``-v / dt`` (``solreffriction = (-1, -1/dt)``: a tangential velocity is removed in
+    one step) instead of ``-b v`` with MuJoCo's ``b = 2 / (dmax timeconst)``, 1000/s
+    here. With ``b`` a sticking contact lags by ``dv (1/b - dt)`` along the face for
+    every change ``dv`` of the face speed (docs/DESIGN.md §5); deadbeat it does not."""
+    pusher_pair = {"solreffriction": f"-1 {-1.0 / timestep:.9g}"} if deadbeat_pushers else {}
     spec = scenario.spec
     obj, fing = spec.object, spec.fingers
     half_t = 0.5 * obj.thickness
@@ -370,7 +381,7 @@ def model_xml(
                 name=name, type="sphere", size=PUSHER_SPHERE_RADIUS, pos=_vec(c[0], 0, c[1])
             )
             body.append(f"<geom {attrs} rgba='0.2 0.7 0.3 1'/>")
-            pairs.append(_pair(name, f"pad_{p.name}", p.friction))
+            pairs.append(_pair(name, f"pad_{p.name}", p.friction, **pusher_pair))
         body.append("</body>")
 
     return "\n".join(
