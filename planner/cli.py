@@ -151,6 +151,14 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
         help="finger pads: the scenario's finger points (default) or a dense physical pad",
     )
     p.add_argument(
+        "--timestep",
+        type=float,
+        default=d.timestep,
+        metavar="S",
+        help=f"MuJoCo's step (default {d.timestep:g}); a sticking pusher's slip is MuJoCo's "
+        "friction lag, which scales as 1 ms - S (docs/DESIGN.md §5)",
+    )
+    p.add_argument(
         "--drift-tolerance",
         nargs=2,
         type=float,

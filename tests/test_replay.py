@@ -593,6 +593,9 @@ def test_replay_settings_refuse_nonsense(tmp_path, capsys, side_push):
     assert "--drift-tolerance" in capsys.readouterr().err
     assert main(["verify", str(path), "--gap", "-1"]) == 2
     assert "gap" in capsys.readouterr().err
+    for step in ("0.002", "1e-6", "nan"):
+        assert main(["verify", str(path), "--timestep", step]) == 2
+        assert "timestep must be 2e-05 to 0.001 s" in capsys.readouterr().err
 
 
 def test_slip_is_counted_from_the_first_touch():

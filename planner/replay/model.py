@@ -38,11 +38,12 @@ and physical numbers only, so that the replay is an independent check.
   sphere holds the rigid pusher). Slip accrues only when the total T/N is at the cone
   (and from the friction rows' velocity lag, about 8 um per speed ramp of a face point
   moving at 16 mm/s at the default step; ``dv (1/b - dt)`` for a change dv of the face
-  speed, see :func:`model_xml`'s ``deadbeat_pushers``). The verdict of a push that is clearly inside or outside the cone
-  does not depend on the count or the timestep; the slip of one that leaves the cone
-  for part of a step does (MuJoCo's soft sliding contact pushes the pusher off), which is
-  why the replay also reports the mechanics' margin between the planned poses
-  (:func:`planner.replay.run.push_margins`). Numbers: docs/DESIGN.md §5.
+  speed, see :func:`model_xml`'s ``deadbeat_pushers``). The verdict of a push that is
+  clearly inside or outside the cone does not depend on the count or the timestep; the
+  slip of one that leaves the cone for part of a step does (MuJoCo's soft sliding contact
+  pushes the pusher off), which is why the replay also reports the mechanics' margin
+  between the planned poses (:func:`planner.replay.run.push_margins`). Numbers:
+  docs/DESIGN.md §5.
 - All contacts are explicit pairs carrying the scenario's friction; geoms collide with
   nothing else.
 """

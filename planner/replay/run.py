@@ -48,6 +48,9 @@ from planner.plan import Plan, pose_error
 from planner.replay.model import TIMESTEP, ReplayModel, build_model, resolved_pads
 from planner.scenario import Scenario
 
+MIN_TIMESTEP, MAX_TIMESTEP = 2e-5, 1e-3
+"""s: the replay's MuJoCo steps (25x the default's work at the finest)."""
+
 
 @dataclass(frozen=True)
 class ReplaySettings:
@@ -93,6 +96,11 @@ class ReplaySettings:
             raise ValueError(f"switch must be one of {SWITCH_MODES}, not {self.switch!r}")
         if self.pads not in PAD_MODES:
             raise ValueError(f"pads must be one of {PAD_MODES}, not {self.pads!r}")
+        if not MIN_TIMESTEP <= self.timestep <= MAX_TIMESTEP:
+            raise ValueError(
+                f"timestep must be {MIN_TIMESTEP:g} to {MAX_TIMESTEP:g} s (the contacts' "
+                f"2 ms time constant needs steps up to half of it), not {self.timestep:g}"
+            )
         for name in ("gap", "release", "withdraw", "clearance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be at least 0")

@@ -1,5 +1,5 @@
 """``prepush verify PLAN.json [--json] [--switch make|gap] [--gap S] [--release S]
-[--pads scenario|dense] [--drift-tolerance MM DEG]``: replay a plan in MuJoCo and say
+[--pads scenario|dense] [--timestep S] [--drift-tolerance MM DEG]``: replay a plan in MuJoCo and say
 whether it holds (:mod:`planner.replay.run` says what each option does).
 
 Exit status: 0 when the replay passes, also when it is "marginal" (the replay holds but the
@@ -54,7 +54,8 @@ def format_report(report) -> str:
     cfg = report.settings
     lines = [
         f"replay of {report.scenario} in MuJoCo ({report.simulated_s:.2f} s simulated, "
-        f"{report.wall_s:.1f} s wall; switch-overs: {cfg.switch}, pads: {report.pads})"
+        f"{report.wall_s:.1f} s wall; step {cfg.timestep * 1e3:g} ms, switch-overs: "
+        f"{cfg.switch}, pads: {report.pads})"
     ]
     for p in report.pushes:
         e, x = p.end_error, p.max_error
@@ -92,9 +93,8 @@ def settings_from_args(args):
     """ReplaySettings from ``prepush verify``'s options (absent ones keep the defaults)."""
     from planner.replay.run import ReplaySettings
 
-    changes = {
-        k: getattr(args, k) for k in ("switch", "gap", "release", "pads") if hasattr(args, k)
-    }
+    names = ("switch", "gap", "release", "pads", "timestep")
+    changes = {k: getattr(args, k) for k in names if hasattr(args, k)}
     if getattr(args, "drift_tolerance", None) is not None:
         mm, deg = args.drift_tolerance
         if not (mm > 0 and deg > 0):
