@@ -28,6 +28,14 @@ from planner.scenario import load_scenario
 LOOPBACK = "127.0.0.1"
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The browser files first (each file's tests stay together and in order): they are
+    the longest, and a run in two processes (``make test``) ends when its last file
+    does, so a long file left to the end keeps one process busy while the other waits."""
+    browser_files = {item.path for item in items if item.get_closest_marker("browser")}
+    items.sort(key=lambda item: item.path not in browser_files)
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((LOOPBACK, 0))
