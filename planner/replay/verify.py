@@ -1,6 +1,6 @@
 """``prepush verify PLAN.json [--json] [--switch make|gap] [--gap S] [--release S]
-[--pads scenario|dense] [--timestep S] [--drift-tolerance MM DEG]``: replay a plan in MuJoCo and say
-whether it holds (:mod:`planner.replay.run` says what each option does).
+[--pads scenario|dense] [--timestep S] [--drift-tolerance MM DEG]``: replay a plan in
+MuJoCo and say whether it holds (:mod:`planner.replay.run` says what each option does).
 
 Exit status: 0 when the replay passes, also when it is "marginal" (the replay holds but the
 plan spares less than 10% of some pusher's friction: a warning goes to stderr, and the JSON
