@@ -24,6 +24,7 @@ import pytest
 from planner.mechanics import geometry
 from planner.mechanics.contacts import disc_points
 from planner.replay import ReplaySettings, replay_plan
+from planner.replay.model import SOLIMP, SOLREF
 from planner.replay.run import _verdict
 from tests.test_replay import (
     GRIP,
@@ -151,7 +152,8 @@ def test_a_sticking_pushers_slip_is_the_friction_reference_lag():
             assert all(p.min_margin > 0.1 and p.path_margin.margin > 0.1 for p in r.pushes)
         return np.array([p.max_slip_m for p in r.pushes])
 
-    lag = 0.999 * 0.002 / 2  # 1 / b, s
+    timeconst, dmax = float(SOLREF.split()[0]), float(SOLIMP.split()[1])
+    lag = dmax * timeconst / 2  # 1 / b, s: 0.999 ms
     coarse, fine = slips(5e-4, margins=True), slips(2.5e-4)
     assert coarse.max() > 4e-6  # a few um: the lag of a 16 mm/s face speed ramp
     np.testing.assert_allclose(fine / coarse, (lag - 2.5e-4) / (lag - 5e-4), rtol=0.06)
