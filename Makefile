@@ -6,8 +6,9 @@ STAMP := $(VENV)/.installed
 # The scenario `make run` shows first in the live scene (paper Table II, row 1).
 SCENARIO ?= square-prism-offset-low-friction
 # pytest processes for `make test`, each taking whole test files (their servers and
-# browsers are module-scoped): the suite waits on servers and pages about as much as it
-# computes, so two run it in 0.73x the time of one on a 2-core machine.
+# browsers are module-scoped; the browser files go to one process, see tests/conftest.py):
+# the suite waits on servers and pages about as much as it computes, so two run it in
+# 0.73x the time of one on a 2-core machine.
 TEST_WORKERS ?= 2
 
 .PHONY: run test lint bench clean
@@ -26,7 +27,7 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 lint: $(STAMP)
 	$(BIN)/ruff check --fix .

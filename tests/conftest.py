@@ -29,11 +29,16 @@ LOOPBACK = "127.0.0.1"
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The browser files first (each file's tests stay together and in order): they are
-    the longest, and a run in two processes (``make test``) ends when its last file
-    does, so a long file left to the end keeps one process busy while the other waits."""
+    """For ``make test``'s two processes (``--dist loadgroup``): every file is one group,
+    and the browser files together are one, run first. So one process runs the browser
+    files in turn while the other runs the rest: two Chromiums never render at once (on
+    two cores they slowed each other into timing races), and neither process waits at the
+    end for a long file the other left."""
     browser_files = {item.path for item in items if item.get_closest_marker("browser")}
     items.sort(key=lambda item: item.path not in browser_files)
+    for item in items:
+        group = "browser" if item.path in browser_files else str(item.path)
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 def free_port() -> int:
