@@ -262,10 +262,21 @@ def _add_scenario_commands(sub) -> None:
     p.set_defaults(func=cmd_scenario_from_mesh)
 
 
+def _version() -> str:
+    """The installed distribution's version (from its metadata, as pip reports it)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("prepush")
+    except metadata.PackageNotFoundError:  # run from a checkout that was never installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="prepush", description="Stable prehensile pushing: check, plan, replay, serve."
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("check", help="is one small motion a stable push? (JSON answer)")

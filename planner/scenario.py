@@ -28,6 +28,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from planner.asset_folders import builtin_names, builtin_path
 from planner.mechanics import geometry
 from planner.mechanics.grasp_hold import GraspHold, grasp_hold
 from planner.mechanics.limit_surface import patch_limit_surface
@@ -129,7 +130,9 @@ class ObjectSpec(_Model):
     inertia: Inertia | None = Field(
         None, description="Moment of inertia about Y through the COM, kg m^2."
     )
-    mesh: ShortText | None = Field(None, description="Optional display mesh (path under assets/).")
+    mesh: ShortText | None = Field(
+        None, description="Optional display mesh (path in an assets folder)."
+    )
     material: Annotated[str, Field(max_length=64)] | None = None
 
     @field_validator("profile")
@@ -640,22 +643,12 @@ def parse_scenario(data: dict | str, source: str = "<document>") -> Scenario:
     return Scenario(spec)
 
 
-def assets_dir() -> Path:
-    """The ``assets/`` folder (override with ``PREPUSH_ASSETS``)."""
-    env = os.environ.get("PREPUSH_ASSETS")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "assets"
-
-
-def builtin_names() -> list[str]:
-    return sorted(p.stem for p in (assets_dir() / "scenarios").glob("*.json"))
-
-
 def load_scenario(name_or_path: str | os.PathLike) -> Scenario:
-    """Load a scenario from a file path, or a built-in by name (``assets/scenarios``)."""
+    """Load a scenario from a file path, or a built-in by name (:mod:`planner.asset_folders`)."""
     path = Path(name_or_path)
     if not path.exists():
-        candidate = assets_dir() / "scenarios" / f"{name_or_path}.json"
-        if not candidate.exists():
+        candidate = builtin_path(str(name_or_path))
+        if candidate is None:
             raise FileNotFoundError(
                 f"no scenario file or built-in named {str(name_or_path)!r} "
                 f"(built-ins: {', '.join(builtin_names())})"

@@ -64,11 +64,11 @@ from server.validation import (
     json_body,
     validated,
 )
+from server.web_pages import WEB_DIR
 from server.workers import JobManager, QueueFullError
 
 log = logging.getLogger("uvicorn.error")
 
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
 DEFAULT_RETENTION: dict[str, Any] = {"keep_days": 30.0, "max_jobs": 100_000}
 DEFAULT_LIMITS = {

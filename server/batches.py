@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import threading
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request
@@ -20,8 +19,8 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 
 from server import sweep
 from server.models import ErrorResponse, InputError
+from server.web_pages import WEB_DIR
 
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 _BATCH_ID = Annotated[str, PathParam(min_length=1, max_length=64, description="Batch id.")]
 _AXIS = Annotated[
     Literal["pusher_friction", "finger_friction", "grip_force", "goal", "seed"] | None,

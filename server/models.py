@@ -8,6 +8,7 @@ add overrides (goal, friction, grip force, seed, budget) on top of it.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -20,6 +21,7 @@ from pydantic import (
     model_validator,
 )
 
+from planner.asset_folders import builtin_path
 from planner.mesh import MeshReport
 from planner.plan import Blocked, Plan
 from planner.scenario import (
@@ -35,7 +37,6 @@ from planner.scenario import (
     ScenarioSpec,
     Seed,
     TimeLimit,
-    assets_dir,
     builtin_names,
     load_scenario,
 )
@@ -497,19 +498,21 @@ class InputError(Exception):
         super().__init__("; ".join(f"{f}: {r}" for f, r in errors))
 
 
-_BUILTINS: dict[str, tuple[float, Scenario]] = {}
+_BUILTINS: dict[str, tuple[tuple[Path, float], Scenario]] = {}
 
 
 def builtin_scenario(name: str) -> Scenario:
-    """A built-in scenario, cached (reloaded when its file changes). Scenarios are
-    immutable, so one object may serve concurrent requests."""
-    path = assets_dir() / "scenarios" / f"{name}.json"
-    mtime = path.stat().st_mtime
+    """A built-in scenario, cached (reloaded when its file changes, or another folder's
+    file stands in). Scenarios are immutable, so one object may serve concurrent requests."""
+    path = builtin_path(name)
+    if path is None:
+        raise FileNotFoundError(f"no built-in scenario named {name[:64]!r}")
+    key = (path, path.stat().st_mtime)
     hit = _BUILTINS.get(name)
-    if hit is not None and hit[0] == mtime:
+    if hit is not None and hit[0] == key:
         return hit[1]
     scenario = load_scenario(path)
-    _BUILTINS[name] = (mtime, scenario)
+    _BUILTINS[name] = (key, scenario)
     return scenario
 
 

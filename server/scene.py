@@ -61,6 +61,7 @@ from server.scene_objects import (
 )
 from server.scene_status import key_html, reason_words, status_line
 from server.scene_views import WRENCH_SIZE, TreeView, WrenchView
+from server.web_pages import WEB_DIR
 
 DEFAULT_SCENARIO = "square-prism-offset-high-friction"
 DEBOUNCE_S = 0.15
@@ -70,13 +71,12 @@ FRAME_S = 1 / 30
 EXPORT_BUSY = "export: busy"
 """How the scene says every replay build slot is taken (the message then says why)."""
 
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
 
 @functools.cache
 def scene_index() -> bytes:
-    """Viser's prebuilt client page with ``web/scene_inputs.js`` inlined: the numeric
+    """Viser's prebuilt client page with ``server/web/scene_inputs.js`` inlined: the numeric
     fields commit on Enter and when a box loses focus (see server/scene_fields.py), and
     a slider's number box sends one value then, or puts back the value in use."""
     page = VISER_INDEX.read_text(encoding="utf-8")

@@ -4,7 +4,7 @@ Viser's number input (Mantine's NumberInput) drops letters in the browser and se
 for an empty or partial box, so "abc" left an empty box while the old value stayed in use,
 and the server never heard of it. These fields are text inputs instead, inside label-less
 viser forms: what is typed is a draft, kept in the page that types it, until Enter or
-leaving the box commits it (``web/scene_inputs.js`` then hands the draft to viser and
+leaving the box commits it (``server/web/scene_inputs.js`` then hands the draft to viser and
 submits the form). The server parses the draft here (is it a
 number, in the field's units), the scenario's own validation (``ScenarioSpec``, the CLI's
 and the API's) judges the value, and the box is written back with the value in use:

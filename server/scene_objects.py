@@ -149,13 +149,13 @@ def prism_mesh(profile: np.ndarray, thickness: float) -> trimesh.Trimesh:
 
 
 def display_mesh(spec: ScenarioSpec, profile: np.ndarray) -> trimesh.Trimesh:
-    """The scenario's display mesh (``object.mesh`` under assets/, object frame, metres,
+    """The scenario's display mesh (``object.mesh`` in an assets folder, object frame, metres,
     Y along the thickness) if it loads, else the profile extruded to the thickness."""
     if spec.object.mesh:
-        from planner.scenario import assets_dir
+        from planner.asset_folders import asset_file
 
-        path = (assets_dir() / spec.object.mesh).resolve()
-        if path.is_file() and assets_dir().resolve() in path.parents:
+        path = asset_file(spec.object.mesh)
+        if path is not None:
             try:
                 mesh = trimesh.load(path, force="mesh")
                 if isinstance(mesh, trimesh.Trimesh) and len(mesh.faces):

@@ -150,15 +150,18 @@ def serve_process(
     log_path: Path | None = None,
     timeout: float = 60.0,
     attempts: int = 3,
+    command: list[str] | None = None,
+    cwd: Path | None = None,
 ) -> ServerProcess:
-    """Start ``prepush serve`` on a free loopback port and wait until it answers."""
+    """Start ``prepush serve`` on a free loopback port and wait until it answers
+    (``command``: another ``prepush``, such as an installed wheel's; ``cwd``: where)."""
     log_path = log_path or Path(str(db) + f".{time.monotonic_ns()}.log")
     full_env = {**os.environ, "PREPUSH_ACCESS_LOG": "0", "PYTHONUNBUFFERED": "1", **(env or {})}
     last_error = ""
     for _ in range(attempts):
         port = free_port()
         cmd = [
-            *_prepush_command(),
+            *(command or _prepush_command()),
             "serve",
             "--host",
             LOOPBACK,
@@ -179,6 +182,7 @@ def serve_process(
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
                 env=full_env,
+                cwd=cwd,
                 start_new_session=True,
             )
         server = ServerProcess(f"http://{LOOPBACK}:{port}", port, Path(db), proc, log_path)

@@ -8,7 +8,7 @@ while the server's scenario is unchanged; a valid mass re-plans and both boxes s
 
 A slider's own number box (viser's, beside the track) emptied itself on letters while the
 slider kept its value, and sent each keystroke that parsed ("0" of "0.7"). Its keystrokes
-are a draft now (web/scene_inputs.js): letters revert to the value in use with a note, and
+are a draft now (server/web/scene_inputs.js): letters revert to the value in use with a note, and
 a valid number is sent once, on Enter, and shown on every page.
 """
 
