@@ -130,7 +130,7 @@ def run_trial(
 def show_progress(done: int, total: int, label: str) -> None:
     if not sys.stderr.isatty():
         return
-    from planner.cli import progress_line
+    from planner.progress_line import progress_line
 
     progress_line(done / total, f"{done}/{total} {label:40s}", last=done == total)
 

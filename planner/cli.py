@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 
+from planner.progress_line import progress_line
 from planner.scenario import ScenarioError, load_scenario
 
 
@@ -46,15 +47,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 def given_options(args: argparse.Namespace, *names: str) -> dict:
     """The options among ``names`` that were given on the command line (not None)."""
     return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
-
-
-def progress_line(fraction: float, text: str, *, last: bool, width: int = 30) -> None:
-    """One line of progress on stderr, redrawn in place: a bar ``fraction`` full, then
-    ``text``; ``last`` ends the line."""
-    n = int(width * min(max(fraction, 0.0), 1.0))
-    end = "\n" if last else ""
-    sys.stderr.write(f"\r[{'#' * n}{'-' * (width - n)}] {text}   {end}")
-    sys.stderr.flush()
 
 
 def _progress_bar(time_limit: float):

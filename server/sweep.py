@@ -650,7 +650,7 @@ class _Bar:
         import sys
         import time
 
-        from planner.cli import progress_line
+        from planner.progress_line import progress_line
 
         if self.base is None:
             self.base = finished
