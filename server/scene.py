@@ -43,7 +43,7 @@ from planner.scenario import (
 )
 from server.engine import Engine, ScenePlanner
 from server.replay_html import ReplayBusy, build_slot_now, replay_html
-from server.scene_fields import FieldError
+from server.scene_fields import FieldError, read_commit
 from server.scene_gui import SceneGui
 from server.scene_nodes import world_poses
 from server.scene_objects import (
@@ -492,27 +492,26 @@ class LiveScene:
     def _on_select(self, _name) -> None:
         self.gui.show_selected(self.scenario, self.gui.selected_index(self.scenario))
 
-    def _on_commit(self, group: str) -> None:
-        """A form's numeric fields committed (Enter, or leaving a box): parse the drafts, let
-        the scenario's validation judge them, and show the values in use on every page."""
+    def _on_commit(self, payload: tuple[str, list[str]]) -> None:
+        """A form's numeric fields committed (Enter, or leaving a box) with the texts its
+        page sent: parse them, let the scenario's validation judge them, and show the
+        values in use on every page (server/scene_fields.py)."""
+        group, texts = payload
         fields = self.gui.groups[group]
-        if not any(f.edited for f in fields):
-            return
         try:
-            typed = [f.typed() for f in fields]
+            commit = read_commit(fields, texts)
         except FieldError as exc:
             self._error(
                 f"change refused, the fields show what is used — **{exc.label}**: {exc.reason}"
             )
             self._revert()
             return
-        if all(t == f.typed_used() for t, f in zip(typed, fields, strict=True)):
-            for f in fields:  # '202.0' for 202: nothing changes, the box shows it as used
+        if commit.values is None:
+            for f in fields:  # '202.0' for 202: the box shows the value in use
                 f.handle.value = f.shown
+            self.gui.errors.content = commit.note
             return
-        values = [f.si() for f in fields]
-        typed = ", ".join(f"**{f.label}** {f.draft.strip()!r}" for f in fields if f.edited)
-        asked = f"{typed} → "
+        values, asked = commit.values, commit.asked
         if group == "mass":
             if self._apply({"object": {"mass": values[0]}}, asked=asked):
                 self.gui.mass.show(self.scenario.spec.object.mass)

@@ -4,11 +4,14 @@ Viser's number input (Mantine's NumberInput) drops letters in the browser and se
 for an empty or partial box, so "abc" left an empty box while the old value stayed in use,
 and the server never heard of it. These fields are text inputs instead, inside label-less
 viser forms: what is typed is a draft, kept in the page that types it, until Enter or
-leaving the box commits it (``server/web/scene_inputs.js`` then hands the draft to viser and
-submits the form). The server parses the draft here (is it a
-number, in the field's units), the scenario's own validation (``ScenarioSpec``, the CLI's
-and the API's) judges the value, and the box is written back with the value in use:
-the new one, or the old one with a message naming the field and the reason.
+leaving the box commits it (``server/web/scene_inputs.js`` then sends the drafts and the
+form's submit, in order). The commit carries the texts: each box's text is taken from its
+update as it arrives (:attr:`NumberField.received`) and the submit hands them on
+(:func:`read_commit`), so a write-back on the scene's thread meanwhile cannot replace
+them. The server parses the texts here (is it a number, in the field's units), the
+scenario's own validation (``ScenarioSpec``, the CLI's and the API's) judges the value,
+and the box is written back with the value in use: the new one, or the old one with a
+message naming the field and the reason, or "nothing to commit" when nothing changes.
 """
 
 from __future__ import annotations
@@ -82,6 +85,8 @@ class NumberField:
     """The text the server last wrote (the value in use); a differing box is a draft."""
     in_use: float | int = 0.0
     """The value in use, SI, exactly (the box shows it rounded)."""
+    received: str | None = None
+    """The text a page's commit sent for this box, until its form's submit takes it."""
 
     def show(self, si_value: float | int) -> None:
         """Write the value in use into the box (on every page)."""
@@ -90,21 +95,26 @@ class NumberField:
         self.shown = str(int(value)) if self.integer else format_number(value, self.decimals)
         self.handle.value = self.shown
 
-    @property
-    def draft(self) -> str:
-        return self.handle.value
+    def take_text(self) -> str:
+        """The text this box's commit carries: the one its page sent (taken), else what the
+        box holds (a page sends no update for a box showing the value in use)."""
+        text, self.received = self.received, None
+        return self.handle.value if text is None else text
 
-    @property
-    def edited(self) -> bool:
-        """The box holds something other than the value in use."""
-        return self.handle.value.strip() != self.shown
-
-    def typed(self) -> float | int:
-        """The draft's number in the box's units; raises :class:`FieldError`."""
+    def parse(self, text: str) -> float | int:
+        """``text``'s number in the box's units; raises :class:`FieldError`."""
         try:
-            return parse_number(self.handle.value, integer=self.integer)
+            return parse_number(text, integer=self.integer)
         except ValueError as exc:
-            raise FieldError(self.label, self.handle.value, str(exc)) from None
+            raise FieldError(self.label, text, str(exc)) from None
+
+    def si_of(self, text: str) -> float | int:
+        """``text`` as the scenario's SI value (exactly the value in use if the box shows
+        it); raises :class:`FieldError`."""
+        if text.strip() == self.shown:
+            return self.in_use
+        value = self.parse(text)
+        return int(value) if self.integer else self.to_si(value)
 
     def typed_used(self) -> float | int:
         """The value in use as the box shows it (what the server last wrote)."""
@@ -117,10 +127,33 @@ class NumberField:
     def si(self) -> float | int:
         """The draft as the scenario's SI value (the value in use, exact, while the box
         shows it); raises :class:`FieldError`."""
-        if not self.edited:
-            return self.in_use
-        value = self.typed()
-        return int(value) if self.integer else self.to_si(value)
+        return self.si_of(self.handle.value)
+
+
+@dataclass(frozen=True)
+class Commit:
+    """What a form's commit asks: ``values`` (SI, one a field) and ``asked`` (the texts that
+    differ from the value in use, named by their fields); ``values`` is None when nothing
+    changes, and ``note`` then says so."""
+
+    values: list[float | int] | None
+    asked: str = ""
+    note: str = ""
+
+
+def read_commit(fields: list[NumberField], texts: list[str]) -> Commit:
+    """Read a form's committed ``texts`` (one a field); raises :class:`FieldError` for a
+    text that is not a number of its field's kind."""
+    changed = [(f, t.strip()) for f, t in zip(fields, texts, strict=True) if t.strip() != f.shown]
+    in_use = ", ".join(f"**{f.label}** {f.shown}" for f in fields)
+    nothing = Commit(None, note=f"nothing to commit: {in_use} in use")
+    if not changed:
+        return nothing
+    typed = [f.parse(t) for f, t in changed]
+    if all(v == f.typed_used() for v, (f, _) in zip(typed, changed, strict=True)):
+        return nothing  # '202.0' for 202: the same number
+    values = [f.si_of(t) for f, t in zip(fields, texts, strict=True)]
+    return Commit(values, asked=", ".join(f"**{f.label}** {t!r}" for f, t in changed) + " → ")
 
 
 def add_number_field(

@@ -3,8 +3,9 @@ handle. Values set by the server (loading a scenario) fire callbacks with ``clie
 those are ignored, so only a person's changes re-plan.
 
 Numeric fields are text boxes in label-less forms (:mod:`server.scene_fields`): a form's
-submit (Enter, or leaving the box) posts ``("commit", group)``, and the writer parses and
-validates the group's drafts and writes back the values in use. Sliders post each change."""
+submit (Enter, or leaving the box) posts ``("commit", (group, texts))`` with the texts its
+page sent, and the writer parses and validates them and writes back the values in use.
+Sliders post each change."""
 
 from __future__ import annotations
 
@@ -196,19 +197,29 @@ class SceneGui:
 
     def _form(self, group: str):
         """A label-less form for one group of numeric fields: its submit (a person's Enter,
-        or leaving a box) posts ``("commit", group)``."""
-        form = self.server.gui.add_form(None)
-        self.groups.setdefault(group, [])
+        or leaving a box) posts ``("commit", (group, texts))``, the texts the page sent.
 
-        def submitted(event) -> None:
+        Both callbacks are ``async``: viser runs them on its loop as each message arrives,
+        in the order the page sent them (the drafts, then the submit), so the texts are
+        the page's, whatever the writer thread writes into the boxes meanwhile."""
+        form = self.server.gui.add_form(None)
+        fields = self.groups.setdefault(group, [])
+
+        async def submitted(event) -> None:
             if event.client is not None:
-                self.post("commit", group)
+                self.post("commit", (group, [f.take_text() for f in fields]))
 
         form.on_submit(submitted)
         return form
 
     def _field(self, group: str, label: str, value: float, **kw) -> NumberField:
         field = add_number_field(self.server.gui, label, value, **kw)
+
+        async def received(event) -> None:
+            if event.client is not None:
+                field.received = event.target.value
+
+        field.handle.on_update(received)
         self.groups[group].append(field)
         return field
 

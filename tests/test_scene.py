@@ -47,6 +47,12 @@ def wait_finished(scene, after: int, timeout: float = 30.0) -> dict:
     raise AssertionError(f"no plan after job {after}: {scene.state()}")
 
 
+def commit(scene, group: str) -> None:
+    """What a page's submit posts: the group's texts (the boxes' values, set here as a page
+    would send them)."""
+    scene.post("commit", (group, [f.take_text() for f in scene.gui.groups[group]]))
+
+
 def settled(scene) -> dict:
     """The current plan's end (the scene's first plan included): each test starts there."""
     return wait_finished(scene, scene.state()["job"] - 1)
@@ -266,7 +272,7 @@ def test_refused_values_revert_and_clamps_show(scene):
         ("-5", "`object.mass`: must be >= 0.0001 kg"),
     ):
         scene.gui.mass.handle.value = typed
-        scene.post("commit", "mass")
+        commit(scene, "mass")
         time.sleep(0.3)
         assert "Mass (g)" in scene.gui.errors.content and why in scene.gui.errors.content
         assert scene.gui.mass.handle.value == shown  # the box shows what is used
@@ -275,24 +281,25 @@ def test_refused_values_revert_and_clamps_show(scene):
     # A draft that is the value in use, written differently: nothing to re-plan, the box
     # shows it as the server does.
     scene.gui.mass.handle.value = f" {shown}.000 "
-    scene.post("commit", "mass")
+    commit(scene, "mass")
     time.sleep(0.3)
     assert scene.gui.mass.handle.value == shown and scene.state()["job"] == job
+    assert scene.gui.errors.content == f"nothing to commit: **Mass (g)** {shown} in use"
 
     # An integer field: a fraction is refused; the mesh density, checked as an upload is.
     seed = scene.gui.seed.handle.value
     scene.gui.seed.handle.value = "2.5"
-    scene.post("commit", "seed")
+    commit(scene, "seed")
     time.sleep(0.3)
     assert "'2.5' is not a whole number" in scene.gui.errors.content
     assert scene.gui.seed.handle.value == seed
     scene.gui.mesh_density.handle.value = "-1"
-    scene.post("commit", "density")
+    commit(scene, "density")
     time.sleep(0.3)
     assert "`density`: Input should be greater than 0" in scene.gui.errors.content
     assert scene.gui.mesh_density.handle.value == "1000"
     scene.gui.mesh_density.handle.value = "2700"
-    scene.post("commit", "density")
+    commit(scene, "density")
     time.sleep(0.3)
     assert scene.gui.mesh_density.used() == 2700.0 and scene.gui.errors.content == ""
     assert scene.state()["job"] == job  # nothing re-planned
@@ -300,7 +307,7 @@ def test_refused_values_revert_and_clamps_show(scene):
     total = perimeter(scene.scenario.profile) * 1e3
     scene.gui.position.value = 999.0
     scene.gui.length.handle.value = "500"
-    scene.post("commit", "length")
+    commit(scene, "length")
     wait_finished(scene, job)
     assert "clamped" in scene.gui.errors.content
     assert scene.gui.position.value <= total + 1e-6
@@ -423,7 +430,7 @@ def test_budget_spent_is_said_in_words(scene):
 def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
     job = settled(scene)["job"]
     scene.gui.start_x.handle.value = "3"
-    scene.post("commit", "start")
+    commit(scene, "start")
     st = wait_finished(scene, job)
     assert scene.scenario.spec.start[0] == pytest.approx(0.003)
     assert "holds the object" in scene.gui.hold.content
@@ -434,7 +441,7 @@ def test_start_grasp_edit_replans_with_the_hold_verdict(scene):
     # field goes back to the mass in use.
     mass = scene.scenario.spec.object.mass
     scene.gui.mass.handle.value = "5000"  # typed in grams
-    scene.post("commit", "mass")
+    commit(scene, "mass")
     time.sleep(0.5)
     assert "cannot hold" in scene.gui.errors.content and "start" in scene.gui.errors.content
     assert scene.scenario.spec.object.mass == mass

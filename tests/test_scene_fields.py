@@ -161,3 +161,50 @@ def test_a_draft_stays_in_its_page_until_committed(browser, fields_scene):
         box_shows(page, LABEL, "150")
     editor.close()
     watcher.close()
+
+
+def block_main_thread(page, ms: int) -> None:
+    """Keep the page's main thread busy for ``ms`` (a loaded machine's slow frame): timers
+    that came due meanwhile then fire back to back."""
+    page.evaluate("ms => { const t = performance.now(); while (performance.now() - t < ms); }", ms)
+
+
+def test_a_commit_carries_its_text_on_a_busy_page(browser, fields_scene):
+    """Enter commits what the boxes hold even when the page stalls right after it: both
+    goal boxes typed, Enter, then 400 ms of a busy main thread. (The drafts were handed to
+    viser by timers 80 ms apart, and viser sends only the newest message per 50 ms: timers
+    firing back to back let the form's submit replace Goal z's update, the server saw no
+    draft for it, and Goal z's text was lost without a word.)"""
+    server = fields_scene
+    st = settled(server, state(server)["job"] - 1)
+    page = open_page(browser, server.url + "/scene/", 1280, 800)
+    box_shows(page, "Goal z (mm)", f"{st['scenario']['goal'][1] * 1e3:g}")
+    gui_input(page, "Goal x (mm)").fill("15")
+    gui_input(page, "Goal z (mm)").fill("1")
+    gui_input(page, "Goal z (mm)").press("Enter")
+    block_main_thread(page, 400)
+    planned = settled(server, st["job"])
+    assert planned["scenario"]["goal"] == pytest.approx([0.015, 0.001, 0.0])
+    box_shows(page, "Goal x (mm)", "15")
+    box_shows(page, "Goal z (mm)", "1")
+    page.close()
+
+
+def test_a_commit_with_nothing_to_change_says_so(browser, fields_scene):
+    """Enter on a box that shows the value in use, or the same number written otherwise,
+    changes nothing, re-plans nothing, and says so."""
+    server = fields_scene
+    st = settled(server, state(server)["job"] - 1)
+    shown = f"{st['scenario']['mass'] * 1e3:g}"
+    page = open_page(browser, server.url + "/scene/", 1280, 800)
+    box_shows(page, LABEL, shown)
+    gui_input(page, LABEL).press("Enter")
+    says(page, rf"nothing to commit: Mass \(g\) {shown} in use")
+    type_into(page, "Goal z (mm)", "abc")  # another message in its place
+    says(page, r"change refused")
+    type_into(page, LABEL, f"{shown}.00")
+    says(page, rf"nothing to commit: Mass \(g\) {shown} in use")
+    box_shows(page, LABEL, shown)
+    now = state(server)
+    assert now["job"] == st["job"] and now["scenario"]["mass"] == st["scenario"]["mass"]
+    page.close()

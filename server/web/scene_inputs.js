@@ -20,6 +20,15 @@
 // handed to viser once (the one value sent); anything else puts back the value in use
 // and says why under the row. The server still judges the value sent (the scenario's
 // validation), and writes the value in use back to every page.
+//
+// A commit never loses its text. Even 80 ms apart, the outbox's timers fire back to back
+// when the page stalls (a slow frame on a loaded machine), and the newest message then
+// replaced the others: the form's submit reached the server without the box's update, and
+// the edit was lost without a word. So a commit goes past that sender, straight onto the
+// websocket, which keeps every message in order: each box's draft, then the submit. The
+// server takes each box's text from its update as it arrives and hands the texts to the
+// commit with the submit (server/scene_gui.py). The outbox stays for a client whose
+// internals are not where this script looks.
 (() => {
   const formOf = (el) =>
     el instanceof HTMLInputElement && el.type === "text" ? el.closest("form") : null;
@@ -46,11 +55,55 @@
   };
   const nativeValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value");
 
-  /** Commit a form: each box's draft to viser, then the submit. A box showing the value in
-   * use (React keeps the box's value attribute at what it rendered) is not sent. */
+  /** React's fiber of a DOM element, whose ``return`` chain leads up through viser's
+   * components. */
+  const fiberOf = (el) => {
+    const key = Object.keys(el).find((k) => k.startsWith("__reactFiber$"));
+    return key ? el[key] : null;
+  };
+  /** The viser element (box, slider, form) a DOM element belongs to: the nearest
+   * component above it that has a uuid. */
+  const uuidOf = (el) => {
+    for (let f = fiberOf(el); f; f = f.return) {
+      if (typeof f.memoizedProps?.uuid === "string") return f.memoizedProps.uuid;
+    }
+    return null;
+  };
+  /** Viser's viewer context above ``el``: its websocket sender (unthrottled, in order)
+   * and the GUI store's actions; null if not found or not connected. */
+  const viewerOf = (el) => {
+    for (let f = fiberOf(el); f; f = f.return) {
+      const v = f.memoizedProps?.value;
+      if (typeof v?.guiActions?.updateGuiProps === "function" && v.mutable?.current) {
+        return typeof v.mutable.current.sendMessage === "function" ? v : null;
+      }
+    }
+    return null;
+  };
+  /** Send a GUI element's new value now, past viser's 50 ms sender, and keep the page's
+   * own copy of it in step (what viser's own setValue does, minus the throttle). */
+  const sendValue = (viewer, uuid, value) => {
+    viewer.guiActions.updateGuiProps(uuid, { value });
+    viewer.mutable.current.sendMessage({ type: "GuiUpdateMessage", uuid, updates: { value } });
+  };
+
+  /** A box showing the value in use (React keeps its value attribute at what it rendered). */
+  const inUseShown = (box) => box.value === box.getAttribute("value");
+  const textBoxes = (form) => [...form.querySelectorAll("input")].filter((b) => b.type === "text");
+
+  /** Commit a form: each box's draft, then the submit, on the websocket in this order; a
+   * box showing the value in use is not sent (the server has its text). */
   const submit = (form) => {
-    for (const box of form.querySelectorAll("input")) {
-      if (box.type !== "text" || box.value === box.getAttribute("value")) continue;
+    const viewer = viewerOf(form);
+    const formId = uuidOf(form);
+    const boxes = textBoxes(form);
+    if (viewer && formId && boxes.every(uuidOf)) {
+      for (const box of boxes) if (!inUseShown(box)) sendValue(viewer, uuidOf(box), box.value);
+      viewer.mutable.current.sendMessage({ type: "GuiFormSubmitMessage", uuid: formId });
+      return;
+    }
+    for (const box of boxes) {
+      if (inUseShown(box)) continue;
       const draft = box.value; // what was committed, whatever arrives meanwhile
       outbox(() => {
         nativeValue.set.call(box, draft);
@@ -143,6 +196,13 @@
     }
     if (sent === n) clearNote(box);
     else note(box, `${labelOf(box)}: ${quoted(typed)} → ${plain(sent)} (the slider's precision)`);
+    const viewer = viewerOf(box);
+    const sliderId = uuidOf(box);
+    if (viewer && sliderId) {
+      box.value = plain(sent);
+      sendValue(viewer, sliderId, sent); // the one value sent
+      return;
+    }
     if (props) {
       box.value = plain(sent);
       outbox(() => props.onChange(sent)); // viser's handler: the one value sent
@@ -192,7 +252,8 @@
       const slider = sliderOf(e.target);
       if (slider) return commitSlider(e.target, slider); // before Mantine's blur (its clamp)
       const form = formOf(e.target);
-      if (form) submit(form);
+      // Leaving a box commits its form's drafts; passing through boxes commits nothing.
+      if (form && !textBoxes(form).every(inUseShown)) submit(form);
     },
     true,
   );
