@@ -190,6 +190,76 @@ def test_a_commit_carries_its_text_on_a_busy_page(browser, fields_scene):
     page.close()
 
 
+TEXT_FIELDS = (
+    "Mesh density (kg/m³)",
+    "Mass (g)",
+    "Start x (mm)",
+    "Start z (mm)",
+    "Start θ (deg)",
+    "Length (mm, 0 = point)",
+    "Goal x (mm)",
+    "Goal z (mm)",
+    "Goal θ (deg)",
+    "Seed",
+    "Search on until ≤ switch-overs",
+)
+SLIDERS = (
+    "Finger friction μ",
+    "Grip force (N)",
+    "μ left",
+    "μ right",
+    "μ bottom",
+    "Along boundary (mm)",
+    "Time budget (s)",
+    "Robustness margin",
+    "Step",
+    "Speed (steps/s)",
+)
+CHECKBOXES = (
+    "Stop at first plan",
+    "Re-plan on change",
+    "Play new plans",
+    "Tree (C-space)",
+    "Wrench space",
+    "Force arrows",
+)
+DROPDOWNS = ("Scenario", "Mesh units", "Edit pusher")
+UNNAMED = re.compile(
+    r"^\s*- (textbox|slider|spinbutton|checkbox|combobox|searchbox)\b(?! \")", re.M
+)
+"""A line of Playwright's ARIA snapshot for a control without a name (``- textbox: "0"``;
+a named one reads ``- textbox "Mass (g)": "202"``)."""
+
+
+def test_every_input_is_named_by_its_label(browser, fields_scene):
+    """Each input's accessible name is its row's visible label: a text field is found by
+    ``get_by_label`` and is the box beside that label; a slider and its number box by
+    their roles and the label; and the page has no unnamed control."""
+    server = fields_scene
+    page = open_page(browser, server.url + "/scene/", 1280, 900)
+    for label in TEXT_FIELDS:
+        found = page.get_by_label(label, exact=True)
+        assert found.count() == 1, label
+        beside = gui_input(page, label).element_handle()
+        assert found.evaluate("(el, beside) => el === beside", beside), label
+        assert page.get_by_role("textbox", name=label, exact=True).count() == 1, label
+    for label in SLIDERS:
+        assert page.get_by_role("slider", name=label, exact=True).count() == 1, label
+        box = page.get_by_role("textbox", name=label, exact=True)
+        assert box.count() == 1, label
+        assert box.evaluate(
+            "(el, beside) => el === beside", gui_input(page, label).element_handle()
+        )
+    for label in CHECKBOXES:
+        named = page.get_by_role("checkbox", name=label, exact=True, include_hidden=True)
+        assert named.count() == 1, label
+    for label in DROPDOWNS:
+        assert page.get_by_role("combobox", name=label, exact=True).count() == 1, label
+    unnamed = UNNAMED.findall(page.locator("body").aria_snapshot())
+    assert not unnamed, page.locator("body").aria_snapshot()
+    page.close()
+
+
 def test_a_commit_with_nothing_to_change_says_so(browser, fields_scene):
     """Enter on a box that shows the value in use, or the same number written otherwise,
     changes nothing, re-plans nothing, and says so."""

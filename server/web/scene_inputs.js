@@ -29,6 +29,11 @@
 // server takes each box's text from its update as it arrives and hands the texts to the
 // commit with the submit (server/scene_gui.py). The outbox stays for a client whose
 // internals are not where this script looks.
+//
+// Every input is named by its row's label. Viser writes <label for=ID> beside each input,
+// but only checkboxes and dropdowns carry that ID: its text boxes, sliders and a slider's
+// number box had no accessible name (a screen reader, or a test's get_by_label, could not
+// find "Mass (g)"). Each is tied to its label with aria-labelledby, as rows appear.
 (() => {
   const formOf = (el) =>
     el instanceof HTMLInputElement && el.type === "text" ? el.closest("form") : null;
@@ -257,4 +262,36 @@
     },
     true,
   );
+
+  /** Tie each unnamed input of a viser row to the row's label (its accessible name). */
+  const CONTROLS = "input:not([type=hidden]):not([type=file]), textarea, [role=slider]";
+  const nameControls = () => {
+    for (const label of document.querySelectorAll("label[for]")) {
+      const target = document.getElementById(label.htmlFor);
+      if (target?.matches("input, select, textarea, button")) continue; // named by for=
+      const row = label.closest(".mantine-Flex-root"); // viser's row: label, then input
+      if (!row) continue;
+      if (!label.id) label.id = `prepush-label-${label.htmlFor}`;
+      for (const el of row.querySelectorAll(CONTROLS)) {
+        if (el.getAttribute("aria-labelledby") !== label.id) {
+          el.setAttribute("aria-labelledby", label.id);
+        }
+      }
+    }
+  };
+  let naming = false; // one pass per batch of DOM changes
+  const nameSoon = () => {
+    if (naming) return;
+    naming = true;
+    queueMicrotask(() => {
+      naming = false;
+      nameControls();
+    });
+  };
+  const watch = () => {
+    new MutationObserver(nameSoon).observe(document.body, { childList: true, subtree: true });
+    nameControls();
+  };
+  if (document.body) watch();
+  else document.addEventListener("DOMContentLoaded", watch);
 })();
