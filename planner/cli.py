@@ -77,7 +77,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     changes: dict = {}
     if args.goal is not None:
         changes["goal"] = list(_finite_triple(args.goal, "--goal"))
-    planner_changes = given_options(args, "seed", "time_limit", "margin", "max_switch_overs")
+    planner_changes = given_options(
+        args, "seed", "time_limit", "margin", "max_switch_overs", "switch_over_cap"
+    )
     if planner_changes:
         changes["planner"] = planner_changes
     if changes:
@@ -87,7 +89,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
             raise CliError(str(exc)) from None
     limit = scenario.spec.planner.time_limit
     plan = plan_regrasp(scenario, on_progress=None if args.quiet else _progress_bar(limit))
-    if args.out:
+    # A search that found no plan writes no plan file unless asked: a script that reads
+    # PLAN.json after `prepush plan` must not replay a stale or empty one by mistake.
+    write = args.out and (plan.found or args.write_failed)
+    if write:
         plan.save(args.out)
     if args.html:
         from pathlib import Path
@@ -107,8 +112,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
                     f"({a[0] * 1e3:6.2f}, {a[1] * 1e3:6.2f} mm, {math.degrees(a[2]):6.1f} deg) -> "
                     f"({b[0] * 1e3:6.2f}, {b[1] * 1e3:6.2f} mm, {math.degrees(b[2]):6.1f} deg)"
                 )
-        if args.out:
+        if write:
             print(f"plan written to {args.out}")
+        elif args.out:
+            print("no plan file written (no plan found; --write-failed writes the record)")
     return 0 if plan.found else 1
 
 
@@ -281,8 +288,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int)
     p.add_argument("--time-limit", type=float, metavar="S")
     p.add_argument("--margin", type=float, help="friction fraction each step must spare")
-    p.add_argument("--max-switch-overs", type=int)
-    p.add_argument("--out", metavar="PLAN.json")
+    p.add_argument(
+        "--max-switch-overs",
+        type=int,
+        metavar="N",
+        help="stopping threshold: search on until a plan has at most N (else the best "
+        "plan of the budget)",
+    )
+    p.add_argument(
+        "--switch-over-cap",
+        type=int,
+        metavar="N",
+        help="hard cap: never plan more than N switch-overs (default: none)",
+    )
+    p.add_argument("--out", metavar="PLAN.json", help="write the plan (if one was found)")
+    p.add_argument(
+        "--write-failed",
+        action="store_true",
+        help="with --out: write the record of a search that found no plan too",
+    )
     p.add_argument("--json", action="store_true", help="print the plan as JSON")
     p.add_argument(
         "--html", metavar="FILE", help="write the plan's 3D replay as one HTML file (offline)"

@@ -88,7 +88,17 @@ class Plan(BaseModel):
     margin: float = 0.0
     final_pose: Pose | None = None
     final_error: dict[str, float] | None = None
-    history: list[HistoryPoint] = []
+    history: list[HistoryPoint] = Field(
+        [], description="Each time the best plan improved: when, and its switch-overs and cost."
+    )
+    threshold: int | None = Field(
+        None, description="The switch-over threshold the search ran with (max_switch_overs)."
+    )
+    threshold_met: bool = Field(
+        False,
+        description="A plan with at most ``threshold`` switch-overs was found (the search "
+        "stops there); a plan above it is still a plan, the best of its budget.",
+    )
     blocked: Blocked | None = None
 
     def poses(self) -> np.ndarray:
@@ -114,11 +124,25 @@ class Plan(BaseModel):
         err = self.final_error or {}
         return (
             f"{len(self.pushes)} pushes, {self.switch_overs} switch-overs "
-            f"({' -> '.join(p.pusher for p in self.pushes)}), "
+            f"({' -> '.join(p.pusher for p in self.pushes)}), {self.threshold_words()}; "
             f"{self.planning_time_s * 1e3:.1f} ms, {self.iterations} iterations, "
             f"{self.tree_size} nodes; final error {err.get('position_m', 0) * 1e3:.3f} mm, "
             f"{math.degrees(err.get('angle_rad', 0)):.3f} deg"
         )
+
+    @property
+    def first_plan_time_s(self) -> float | None:
+        """When the search first reached the goal (None: it never did)."""
+        return self.history[0].time_s if self.found and self.history else None
+
+    def threshold_words(self) -> str:
+        """The switch-overs against the scenario's threshold, in a phrase."""
+        limit = self.scenario.planner.max_switch_overs if self.threshold is None else self.threshold
+        if self.threshold_met:
+            return f"at or under the threshold of {limit}"
+        first = self.first_plan_time_s
+        since = "" if first is None else f" (first plan after {first * 1e3:.0f} ms)"
+        return f"above the threshold of {limit} after {self.planning_time_s:.1f} s{since}"
 
 
 def pose_error(a, b) -> dict[str, float]:

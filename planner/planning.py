@@ -175,6 +175,7 @@ def to_plan(
         seed=settings.seed,
         margin=model.margin,
         history=history,
+        threshold=settings.max_switch_overs,
     )
     if not result.found:
         return Plan(found=False, **common)
@@ -193,10 +194,12 @@ def to_plan(
     if len(run) > 1:
         pushes.append(_push(model, tree.q[run], label, settings.step))
     final = tree.q[path[-1]]
+    switch_overs = max(0, len(pushes) - 1)
     return Plan(
         found=True,
         pushes=pushes,
-        switch_overs=max(0, len(pushes) - 1),
+        switch_overs=switch_overs,
+        threshold_met=switch_overs <= settings.max_switch_overs,
         cost=float(tree.cost[path[-1], labels[-1]]),
         final_pose=tuple(float(v) for v in final),
         final_error=pose_error(final, scenario.goal),

@@ -207,7 +207,15 @@ class PlannerSettings(_Model):
     goal_tolerance: GoalTolerance = GoalTolerance()
     goal_bias: Fraction = Field(0.1, description="Share of samples drawn at the goal.")
     max_switch_overs: MaxSwitchOvers = Field(
-        0, description="Stop once a plan has at most this many."
+        0,
+        description="Stopping threshold: the search goes on improving its best plan until "
+        "one has at most this many switch-overs, or its budget ends (then the best plan "
+        "found is the answer). It prunes no branch.",
+    )
+    switch_over_cap: MaxSwitchOvers | None = Field(
+        None,
+        description="Hard cap: no branch switches pushers more often than this, so a goal "
+        "that needs more gets no plan. null (the default): no cap.",
     )
     time_limit: TimeLimit = Field(5.0, description="s")
     max_iterations: MaxIterations = 200_000

@@ -613,29 +613,87 @@ def switch_overs(labels: list[int]) -> int:
     return sum(a != b for a, b in itertools.pairwise(labels[1:]))
 
 
-@pytest.mark.parametrize("limit", [0, 1])
-def test_a_steered_branch_never_switches_past_max_switch_overs(limit):
-    """Steered extensions only, towards a goal at 35 degrees: from the start label 0
-    steers along the edge of its wedge, 15 degrees, until the step to the goal turns
-    steep enough for label 1 (straight once it is 75 degrees or more). Taking it is a
-    switch-over: with max_switch_overs 1 the branch takes it and reaches the goal; with 0
-    it may not, by a straight step no more than by a steered one, and as each label alone
-    stays within its own wedge no plan is found."""
+def wedge_core(seed: int, **changes) -> TRRTStar:
+    """Steered extensions only (straight ones never start at 35 degrees), no shortcuts."""
     settings = dataclasses.replace(
-        WEDGE_SETTINGS, max_switch_overs=limit, shortcut_rate=0.0, steer_improve_rate=1.0
+        WEDGE_SETTINGS, shortcut_rate=0.0, steer_improve_rate=1.0, seed=seed, **changes
     )
+    return TRRTStar(wedge_motion_valid, wedge_valid, 2, settings, steer=wedge_steer)
+
+
+WEDGE_GOAL = np.array([0.01, 0.007, 0.0])
+"""At 35 degrees: from the start label 0 steers along the edge of its wedge, 15 degrees,
+until the step to the goal turns steep enough for label 1 (straight once it is 75
+degrees or more). Each label alone stays within its own wedge, so every path to the
+goal switches over at least once."""
+
+
+def test_the_threshold_ends_the_search_and_never_prunes_a_branch():
+    """With max_switch_overs 0 the only paths (one switch-over) are above the threshold:
+    the search still finds one, keeps it at once (its history starts there), and searches
+    on for a better one until its budget ends, then returns it: a plan above the
+    threshold is a plan. With max_switch_overs 1 the first plan ends the search."""
     for seed in range(3):
-        core = TRRTStar(
-            wedge_motion_valid,
-            wedge_valid,
-            2,
-            dataclasses.replace(settings, seed=seed),
-            steer=wedge_steer,
+        result = wedge_core(seed, max_switch_overs=0).plan(np.zeros(3), WEDGE_GOAL)
+        assert result.found and switch_overs(result.labels) == 1
+        assert result.reason == "iteration limit" and result.iterations == 200
+        assert result.history and result.history[0][3] == 1 and result.history[0][1] < 200
+        met = wedge_core(seed, max_switch_overs=1).plan(np.zeros(3), WEDGE_GOAL)
+        assert met.found and met.reason == "goal reached"
+        assert met.iterations == met.history[0][1] < 200
+
+
+def test_the_plan_returned_at_the_budget_is_the_best_the_tree_holds():
+    """The x/z double with a threshold no path meets (every path switches once): at the
+    budget the search returns, of every goal node where labels may change and every label
+    it was reached with, the one with the fewest switch-overs and then the least cost,
+    found here by scanning the whole tree; its history only ever improves and ends
+    with it."""
+    goal = np.array([0.01, 0.01, 0.0])
+    improved = 0
+    for seed in range(4):
+        settings = TRRTSettings(
+            rho=0.01,
+            max_switch_overs=0,
+            bounds_low=(0.0, 0.0, 0.0),
+            bounds_high=(0.01, 0.01, 0.0),
+            max_iterations=600,
+            goal_region_bias=0.0,
+            seed=seed,
         )
-        result = core.plan(np.zeros(3), np.array([0.01, 0.007, 0.0]))
+        core = TRRTStar(double_motion_valid, double_state_valid, 2, settings)
+        result = core.plan(np.zeros(3), goal)
+        assert result.found and result.reason == "iteration limit"
+        tree = result.tree
+        keys = [
+            (int(tree.switches[i, lab]), float(tree.cost[i, lab]))
+            for i in range(tree.size)
+            if core.in_goal(tree.q[i], goal) and tree.rest[i]
+            for lab in range(2)
+            if np.isfinite(tree.cost[i, lab])
+        ]
+        end, lab = result.path[-1], result.labels[-1]
+        got = (int(tree.switches[end, lab]), float(tree.cost[end, lab]))
+        assert got == min(keys) and got[0] == switch_overs(result.labels)
+        history = [(sw, cost) for _, _, cost, sw, _ in result.history]
+        assert all(b < a for a, b in itertools.pairwise(history)) and history[-1] == got
+        improved += len(history) > 1
+    assert improved >= 2
+
+
+@pytest.mark.parametrize("cap", [0, 1])
+def test_a_hard_cap_prunes_every_branch_past_it(cap):
+    """``switch_over_cap`` is the cap the threshold is not: with 0 no branch may switch,
+    by a steered step or a straight one, so no plan is found; with 1 the one switch-over
+    is allowed and the plan found."""
+    for seed in range(3):
+        result = wedge_core(seed, max_switch_overs=0, switch_over_cap=cap).plan(
+            np.zeros(3), WEDGE_GOAL
+        )
         assert result.stats["steered"] > 0
-        if limit == 0:
+        if cap == 0:
             assert not result.found and result.blocked.kind == "stalled"
+            assert (result.tree.switches[: result.tree.size] == 0).all()
         else:
             assert result.found and switch_overs(result.labels) == 1
 
@@ -717,6 +775,38 @@ def test_cli_plan_writes_a_plan_and_reports(tmp_path):
     assert run.returncode == 0, run.stderr
     assert "switch-overs" in run.stdout and "final error" in run.stdout
     assert Plan.load(out).found
+
+
+PIVOT_HARD_GOAL = ["--goal", "0.0066", "0.0006", "-1.0158", "--seed", "1"]
+"""A random pivot goal whose every plan switches pushers (threshold 0)."""
+
+
+def test_cli_a_plan_above_the_threshold_is_a_plan(tmp_path):
+    """Exit status 0 and a plan file for a plan that reaches the goal with more
+    switch-overs than the threshold, and the summary says so; with a hard cap of 0 the
+    same goal has no plan: exit status 1, and no plan file unless --write-failed."""
+    out = tmp_path / "p.json"
+    run = run_prepush(
+        "plan", "square-prism-pivot", *PIVOT_HARD_GOAL, "--time-limit", "3", "--out", str(out)
+    )
+    assert run.returncode == 0, run.stderr
+    assert "above the threshold of 0 after 3.0 s" in run.stdout
+    plan = Plan.load(out)
+    assert plan.found and plan.switch_overs > 0 and not plan.threshold_met
+    assert plan.threshold == 0 and plan.history[-1].switch_overs == plan.switch_overs
+    assert plan.first_plan_time_s < plan.planning_time_s
+    capped = [*PIVOT_HARD_GOAL, "--time-limit", "0.5", "--switch-over-cap", "0", "--quiet"]
+    failed = tmp_path / "none.json"
+    run = run_prepush("plan", "square-prism-pivot", *capped, "--out", str(failed))
+    assert run.returncode == 1 and "no plan found" in run.stdout
+    assert not failed.exists() and "no plan file written" in run.stdout
+    run = run_prepush("plan", "square-prism-pivot", *capped, "--out", str(failed), "--write-failed")
+    assert run.returncode == 1 and not Plan.load(failed).found
+
+
+def test_cli_a_plan_at_the_threshold_says_so():
+    run = run_prepush("plan", "square-prism-offset-high-friction", "--seed", "2", "--quiet")
+    assert run.returncode == 0 and "at or under the threshold of 0" in run.stdout
 
 
 @pytest.mark.parametrize(

@@ -60,6 +60,10 @@ class TRRTSettings:
     goal_angle_tolerance: float = math.radians(1.0)
     goal_bias: float = 0.1
     max_switch_overs: int = 0
+    """The stopping threshold: the search ends once its best plan has at most this many
+    switch-overs (or at its budget, with the best plan it has). Never a cap."""
+    switch_over_cap: int | None = None
+    """A hard cap: no branch switches over more often than this (None: no cap)."""
     time_limit: float = 5.0
     max_iterations: int = 200_000
     max_nodes: int = 200_000
@@ -388,13 +392,16 @@ class TRRTStar:
         rows = np.arange(len(flat_cost))
         m = flat_cost.argmin(axis=1)
         shape = (*cost.shape[:-1], 1)
+        sw_m = switches.reshape(-1, self.labels)[rows, m].reshape(shape)
+        may_switch = np.asarray(rest)[..., None]
+        if self.s.switch_over_cap is not None:  # a switch-over past the hard cap: none
+            may_switch = may_switch & (sw_m < self.s.switch_over_cap)
         switched = flat_cost[rows, m].reshape(shape) + np.where(
-            np.asarray(rest)[..., None], self.s.switch_cost, np.inf
+            may_switch, self.s.switch_cost, np.inf
         )
         keep = cost <= switched
         leave = np.where(keep, cost, switched)
         from_label = np.where(keep, self._label_index, m.reshape(shape))
-        sw_m = switches.reshape(-1, self.labels)[rows, m].reshape(shape)
         sw = np.where(keep, switches, sw_m + 1)
         return leave, from_label, sw
 
@@ -457,13 +464,20 @@ class TRRTStar:
             cost = tree.cost[g].ravel()
             if not np.isfinite(cost).any():
                 return
-            sw = np.where(np.isfinite(cost), tree.switches[g].ravel(), np.iinfo(np.int64).max)
+            sw = tree.switches[g].ravel()
+            if s.switch_over_cap is not None:  # (a rewired subtree may have gained some)
+                cost = np.where(sw <= s.switch_over_cap, cost, np.inf)
+                if not np.isfinite(cost).any():
+                    return
+            sw = np.where(np.isfinite(cost), sw, np.iinfo(np.int64).max)
             fewest = np.flatnonzero(sw == sw.min())
             k = int(fewest[np.argmin(cost[fewest])])
             node, lab = int(g[k // self.labels]), k % self.labels
             if best is None or best_key(node, lab) < best_key(*best):
                 best = (node, lab)
-                n_sw, c = best_key(node, lab)
+            # A new best, or rewiring lowered the best's own cost: the history records it.
+            n_sw, c = best_key(*best)
+            if not history or (n_sw, c) < (history[-1][3], history[-1][2]):
                 history.append((self.clock() - t0, it, c, n_sw, tree.size))
 
         def report(done: bool = False) -> None:
@@ -655,16 +669,6 @@ class TRRTStar:
             return None
         return labels
 
-    def _within_switch_limit(self, tree: Tree, parent: int, current: int, sw: Array) -> Array:
-        """(P,) labels ``parent`` can be left with without the branch (pushing with
-        ``current``, -1 for none yet) switching past ``max_switch_overs``, or switching
-        again if it already is past it. ``sw``: the switch-overs of the parent's
-        :meth:`arrival`."""
-        limit = self.s.max_switch_overs
-        if current >= 0:
-            limit = max(limit, int(tree.switches[parent, current]))
-        return sw <= limit
-
     def _extend_steered(
         self, run: _Search, parent: int, target: Array, only: int | None = None
     ) -> list[int]:
@@ -710,10 +714,11 @@ class TRRTStar:
                 feasible = self.motion_valid(points[:-1], np.diff(points, axis=0))
                 at, batch, valid, line_rest = 0, min(2 * batch, _CHUNK), None, None
             q_new, on_line = points[at + 1], at
-            # Straight and steered steps alike: another switch-over past the limit would
-            # make no plan the search may stop at.
-            leave, _, sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])
-            ok = allowed & self._within_switch_limit(tree, parent, current, sw)
+            # Straight and steered steps alike take only labels the parent can be left with
+            # (reached with it, or switched to where the grasp holds; within the hard cap,
+            # if one is set). The threshold prunes nothing: it only ends the search.
+            leave = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[0]
+            ok = allowed & np.isfinite(leave)
             step_ok = feasible[at]
             labels = step_ok & ok
             at += 1
@@ -1082,6 +1087,9 @@ class TRRTStar:
         """:meth:`arrival` for one node's row, on Python floats (the same arithmetic and
         tie rules; for one row numpy's per-call cost is most of the time)."""
         m = cost.index(min(cost))
+        cap = self.s.switch_over_cap
+        if cap is not None and switches[m] >= cap:
+            rest = False  # a switch-over here would pass the hard cap
         switched = cost[m] + (self.s.switch_cost if rest else math.inf)
         keep = [c <= switched for c in cost]
         return (
