@@ -9,12 +9,16 @@ object at rest there with ``planner.hold_margin`` (:meth:`StablePushModel.hold_m
 pusher must be able to leave it there); redraw otherwise. Goal k is planned with planner
 seed k.
 
-Each goal is planned until the first plan (any number of switch-overs, as the scene's
-"stop at first plan" does) or the budget (``--budget``, 5 s). A goal counts as planned
-when a plan is found within the budget and every step re-checks as a stable,
-grasp-keeping push (:func:`planner.plan.recheck`); ``--verify`` also replays it in MuJoCo.
-With several ``--steer`` values each goal is planned with each in turn, so a comparison
-runs side by side on the same machine load.
+Each goal is planned as ``prepush plan NAME --goal ... --seed k --time-limit BUDGET``
+plans it: with the scenario's own planner settings, so until a plan has at most its
+``max_switch_overs`` (the threshold that ends the search) or the budget ends
+(``--budget``, 5 s). Reported per goal: the time to the first plan (and its
+switch-overs), the switch-overs of the plan returned (at the threshold or the budget),
+whether the threshold was met. A goal counts as planned when a plan reached the goal
+within the budget and every step re-checks as a stable, grasp-keeping push
+(:func:`planner.plan.recheck`); ``--verify`` also replays it in MuJoCo. With several
+``--steer`` values each goal is planned with each in turn, so a comparison runs side by
+side on the same machine load.
 """
 
 from __future__ import annotations
@@ -73,11 +77,18 @@ class RandomTrial:
     time_s: float
     """Time to the first plan (the planning time when none was found)."""
     switch_overs: int | None
+    """Of the plan returned (at the threshold, or the best at the budget)."""
     tree_size: int
     reason: str
     cpu_s: float
-    """Processor time of the planning (it stops at the first plan): on a shared machine
-    the wall-clock times include waiting for a core, this does not."""
+    """Processor time of the whole search (to the threshold or the budget): on a shared
+    machine the wall-clock times include waiting for a core, this does not."""
+    first_switch_overs: int | None = None
+    """Of the first plan."""
+    threshold: int | None = None
+    threshold_met: bool = False
+    planning_time_s: float = 0.0
+    """The whole search (to the threshold or the budget)."""
     replay: str | None = None
     replay_reason: str | None = None
     """Why the replay failed (or what makes it marginal); None without --verify."""
@@ -91,25 +102,31 @@ def run_random_trial(
     steer: str | None,
     budget: float,
 ) -> tuple[RandomTrial, object]:
+    """Goal ``index`` planned as ``prepush plan`` plans it (seed ``index``, the
+    scenario's own settings, ``budget`` s)."""
     s = scenario.with_changes(goal=[float(v) for v in goal])
     if steer is not None:
         s = s.with_changes(planner={"steer": steer})
     cpu = time.process_time()
-    plan = plan_regrasp(s, model=model, seed=index, time_limit=budget, max_switch_overs=10**6)
+    plan = plan_regrasp(s, model=model, seed=index, time_limit=budget)
     cpu = time.process_time() - cpu
     ok = plan.found and all(st.stable and st.grasp_kept for st in recheck(plan))
-    first = plan.history[0].time_s if plan.found and plan.history else plan.planning_time_s
+    first = plan.first_plan_time_s
     trial = RandomTrial(
         scenario=scenario.name,
         steer=s.spec.planner.steer,
         index=index,
         goal=tuple(float(v) for v in goal),
-        planned=ok and first <= budget,
-        time_s=first,
+        planned=ok and first is not None and first <= budget,
+        time_s=plan.planning_time_s if first is None else first,
         switch_overs=plan.switch_overs if plan.found else None,
         tree_size=plan.tree_size,
         reason=plan.reason,
         cpu_s=cpu,
+        first_switch_overs=plan.history[0].switch_overs if plan.history else None,
+        threshold=plan.threshold,
+        threshold_met=plan.threshold_met,
+        planning_time_s=plan.planning_time_s,
     )
     return trial, plan
 
@@ -117,6 +134,10 @@ def run_random_trial(
 def summarise(trials: list[RandomTrial]) -> dict:
     times = sorted(t.time_s for t in trials)
     planned = [t for t in trials if t.planned]
+
+    def median(values: list) -> float | None:
+        return statistics.median(values) if values else None
+
     out = {
         "goals": len(trials),
         "planned": len(planned),
@@ -125,10 +146,12 @@ def summarise(trials: list[RandomTrial]) -> dict:
         "max_s": times[-1],
         "median_cpu_s": statistics.median(t.cpu_s for t in trials),
         "p95_cpu_s": float(np.percentile([t.cpu_s for t in trials], 95)),
-        "median_switch_overs": (
-            statistics.median(t.switch_overs for t in planned) if planned else None
-        ),
+        "median_first_switch_overs": median([t.first_switch_overs for t in planned]),
+        "max_first_switch_overs": max((t.first_switch_overs for t in planned), default=None),
+        "median_switch_overs": median([t.switch_overs for t in planned]),
         "max_switch_overs": max((t.switch_overs for t in planned), default=None),
+        "threshold_met": sum(t.threshold_met for t in planned),
+        "median_planning_s": statistics.median(t.planning_time_s for t in trials),
         "unplanned": [{"goal": t.goal, "reason": t.reason} for t in trials if not t.planned],
     }
     replays = [t.replay for t in trials if t.replay is not None]
@@ -140,23 +163,26 @@ def summarise(trials: list[RandomTrial]) -> dict:
 
 def format_random_table(rows: dict[tuple[str, str], list[RandomTrial]], verify: bool) -> str:
     head = (
-        f"{'scenario':34s} {'steer':>6s} {'planned':>9s} {'median':>9s} {'p95':>9s} "
-        f"{'max':>9s} {'cpu med':>9s} {'cpu p95':>9s} {'switch med/max':>15s}"
+        f"{'scenario':34s} {'steer':>6s} {'planned':>9s} {'first med':>9s} {'p95':>9s} "
+        f"{'max':>9s} {'sw first':>9s} {'sw end':>7s} {'met':>7s} {'search med':>10s} "
+        f"{'cpu med':>9s}"
     )
     if verify:
         head += f"  {'replay passed':>13s}"
     lines = [head, "-" * len(head)]
+
+    def med_max(med, top) -> str:
+        return "-" if med is None else f"{med:g}/{top}"
+
     for (name, steer), trials in rows.items():
         s = summarise(trials)
-        sw = (
-            "-"
-            if s["median_switch_overs"] is None
-            else (f"{s['median_switch_overs']:g}/{s['max_switch_overs']}")
-        )
         line = (
             f"{name:34s} {steer:>6s} {s['planned']:>4d}/{s['goals']:<4d} "
             f"{s['median_s'] * 1e3:7.1f}ms {s['p95_s'] * 1e3:7.0f}ms {s['max_s'] * 1e3:7.0f}ms "
-            f"{s['median_cpu_s'] * 1e3:7.1f}ms {s['p95_cpu_s'] * 1e3:7.0f}ms {sw:>15s}"
+            f"{med_max(s['median_first_switch_overs'], s['max_first_switch_overs']):>9s} "
+            f"{med_max(s['median_switch_overs'], s['max_switch_overs']):>7s} "
+            f"{s['threshold_met']:>3d}/{s['planned']:<3d} {s['median_planning_s']:9.2f}s "
+            f"{s['median_cpu_s'] * 1e3:7.0f}ms"
         )
         if verify:
             line += f"  {s.get('replay_passed', 0):>7d}/{s['planned']}"
@@ -222,7 +248,9 @@ def run_random_bench(args: argparse.Namespace) -> int:
     print(
         f"\n{total} plans in {time.perf_counter() - started:.1f} s; goals within "
         f"+-20 mm, +-60 deg of the start (goal seed {args.goal_seed}), budget {args.budget} s, "
-        "time to the first plan."
+        "the scenarios' own planner settings. first: time to the first plan; sw first / "
+        "end: switch-overs of the first plan / of the plan returned (median/max); met: "
+        "plans at or under the threshold; search: to the threshold or the budget."
     )
     if args.json:
         doc = {

@@ -331,8 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--random",
         type=int,
         metavar="N",
-        help="instead of Table II: N random in-grasp goals per built-in (time to first "
-        "plan), 1 to 1000",
+        help="instead of Table II: N random in-grasp goals per built-in, 1 to 1000, each "
+        "planned as prepush plan plans it (the first plan's time and switch-overs, the "
+        "plan at the threshold or the budget)",
     )
     p.add_argument(
         "--budget", type=float, default=5.0, metavar="S", help="--random: s per goal, up to 3600"

@@ -41,6 +41,13 @@ def test_bench_random_reports_every_goal(tmp_path):
     assert row["median_s"] <= row["p95_s"] <= row["max_s"]
     for trial in row["per_goal"]:
         assert trial["planned"] == (trial["switch_overs"] is not None)
+        # The scenario's own threshold (0), not an override; the search stops there.
+        assert trial["threshold"] == 0
+        if trial["threshold_met"]:
+            assert trial["switch_overs"] == 0 and trial["reason"] == "goal reached"
+        elif trial["planned"]:
+            assert trial["planning_time_s"] >= 2 and trial["reason"] == "time limit"
+            assert trial["first_switch_overs"] >= trial["switch_overs"] > 0
 
 
 @pytest.mark.parametrize(

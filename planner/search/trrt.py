@@ -669,6 +669,40 @@ class TRRTStar:
             return None
         return labels
 
+    def _within_threshold(self, tree: Tree, parent: int, current: int, sw: Array) -> Array:
+        """(P,) labels ``parent`` can be left with without the branch (pushing with
+        ``current``, -1 for none yet) switching past ``max_switch_overs``, or switching
+        again if it already is past it. ``sw``: the switch-overs of the parent's
+        :meth:`arrival`. Steering prefers these; it is no cap."""
+        limit = self.s.max_switch_overs
+        if current >= 0:
+            limit = max(limit, int(tree.switches[parent, current]))
+        return sw <= limit
+
+    def _steered_step(
+        self, q: Array, gap: Array, dist: float, labels: Array, current: int
+    ) -> tuple[tuple[int, Array, Array] | None, str]:
+        """The feasible unit step from q (3,) closest to the direction ``gap`` (3,) (at
+        most ``dist`` long) with one of ``labels`` (P,), ``current`` preferred: (label,
+        dq, every label's verdict on it), or None and why not."""
+        s = self.s
+        preference = np.where(labels, 0.0, -np.inf)
+        if current >= 0:
+            preference[current] += _KEEP_LABEL_BONUS
+        got = self.steer(q, gap, preference)  # type: ignore[misc]
+        if got is None:
+            return None, "not_stable"
+        label, step = got
+        toward = float((step * self.scale) @ (gap * self.scale)) / (s.step * dist)
+        if toward <= s.steer_min_progress:
+            return None, "no_progress"
+        dq = step * (min(s.step, dist) / s.step)
+        # Every label that can make the step (and the shortened last one).
+        step_ok = self.motion_valid(q, dq)[0]
+        if not (step_ok & labels).any():
+            return None, "not_stable"
+        return (label, dq, step_ok), ""
+
     def _extend_steered(
         self, run: _Search, parent: int, target: Array, only: int | None = None
     ) -> list[int]:
@@ -706,7 +740,6 @@ class TRRTStar:
             dist = float(self.distance(q, target))
             if dist < 1e-6 * s.step:
                 break
-            length = min(s.step, dist)
             if at == len(feasible):
                 n = min(batch, math.ceil(dist / s.step - 1e-9), s.steer_max_steps - taken)
                 frac = np.minimum(np.arange(n + 1) * s.step / dist, 1.0)
@@ -716,34 +749,31 @@ class TRRTStar:
             q_new, on_line = points[at + 1], at
             # Straight and steered steps alike take only labels the parent can be left with
             # (reached with it, or switched to where the grasp holds; within the hard cap,
-            # if one is set). The threshold prunes nothing: it only ends the search.
-            leave = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])[0]
+            # if one is set). The threshold prunes nothing: it only ends the search. But
+            # where one more switch-over would take the branch past it, the branch keeps
+            # its pusher (``keep``) while that pusher has a step towards the target,
+            # straight or steered, and switches only where it has none.
+            leave, _, sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])
             ok = allowed & np.isfinite(leave)
-            step_ok = feasible[at]
-            labels = step_ok & ok
+            keep = ok & self._within_threshold(tree, parent, current, sw)
+            straight_ok = feasible[at]
             at += 1
+            labels, got, why = straight_ok & keep, None, ""
+            if not labels.any():
+                got, why = self._steered_step(q, gap, dist, keep, current)
+                if got is None and (ok & ~keep).any():
+                    labels = straight_ok & ok
+                    if not labels.any():
+                        got, why = self._steered_step(q, gap, dist, ok, current)
+            step_ok = straight_ok
             if not labels.any():
                 # Off the line: the next straight step starts a new one.
                 feasible, at, batch, on_line = feasible[:0], 0, 1, -1
-                preference = np.where(ok, 0.0, -np.inf)
-                if current >= 0:
-                    preference[current] += _KEEP_LABEL_BONUS
-                got = self.steer(q, gap, preference)  # type: ignore[misc]
                 if got is None:
-                    self.stats["not_stable"] += 1
+                    self.stats[why] += 1
                     break
-                current, step = got
-                toward = float((step * self.scale) @ (gap * self.scale)) / (s.step * dist)
-                if toward <= s.steer_min_progress:
-                    self.stats["no_progress"] += 1
-                    break
-                dq = step * (length / s.step)
-                # Every label that can make the step (and the shortened last one).
-                step_ok = self.motion_valid(q, dq)[0]
+                current, dq, step_ok = got
                 labels = step_ok & ok
-                if not labels.any():
-                    self.stats["not_stable"] += 1
-                    break
                 self.stats["steered"] += 1
                 q_new = q + dq
             new_cost = float(self.distance(q_new, run.goal)) / run.goal_scale
