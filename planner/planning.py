@@ -105,8 +105,45 @@ def plan_regrasp(
         ),
         steer=steer,
     )
-    result = planner.plan(scenario.start, scenario.goal, on_progress, should_stop)
+    report = on_progress
+    if on_progress is not None:
+
+        def report(p: Progress) -> None:
+            # The best plan so far, as a plan, for whoever shows it while the search goes on.
+            if p.best_path is not None:
+                p.best_plan = best_so_far(scenario, model, p, settings)
+            on_progress(p)
+
+    result = planner.plan(scenario.start, scenario.goal, report, should_stop)
     return to_plan(scenario, model, result, settings, time.perf_counter() - t0)
+
+
+def best_so_far(
+    scenario: Scenario, model: StablePushModel, p: Progress, settings: TRRTSettings
+) -> Plan:
+    """The search's best plan at the progress report ``p`` (which carries its path)."""
+    poses, labels = p.best_path  # type: ignore[misc]
+    pushes = split_pushes(model, poses, labels.tolist(), settings.step)
+    final = poses[-1]
+    return Plan(
+        scenario=scenario.spec,
+        start=tuple(scenario.start),
+        goal=tuple(scenario.goal),
+        found=True,
+        reason="searching",
+        pushes=pushes,
+        switch_overs=max(0, len(pushes) - 1),
+        cost=p.best_cost,
+        planning_time_s=p.elapsed,
+        iterations=p.iteration,
+        tree_size=p.nodes,
+        seed=settings.seed,
+        margin=model.margin,
+        final_pose=tuple(float(v) for v in final),
+        final_error=pose_error(final, scenario.goal),
+        threshold=settings.max_switch_overs,
+        threshold_met=max(0, len(pushes) - 1) <= settings.max_switch_overs,
+    )
 
 
 # The planner core's reasons, in the words of this problem.
@@ -181,18 +218,7 @@ def to_plan(
         return Plan(found=False, **common)
     tree = result.tree
     path, labels = result.path, result.labels
-    pushes: list[Push] = []
-    # Split the path where the label changes: each run is one push by one pusher.
-    run: list[int] = [path[0]]
-    label = labels[1] if len(labels) > 1 else -1
-    for node, lab in zip(path[1:], labels[1:], strict=True):
-        if len(run) > 1 and lab != label:
-            pushes.append(_push(model, tree.q[run], label, settings.step))
-            run = [run[-1]]
-        label = lab
-        run.append(node)
-    if len(run) > 1:
-        pushes.append(_push(model, tree.q[run], label, settings.step))
+    pushes = split_pushes(model, tree.q[path], labels, settings.step)
     final = tree.q[path[-1]]
     switch_overs = max(0, len(pushes) - 1)
     return Plan(
@@ -205,6 +231,26 @@ def to_plan(
         final_error=pose_error(final, scenario.goal),
         **common,
     )
+
+
+def split_pushes(
+    model: StablePushModel, poses: Array, labels: list[int], step: float
+) -> list[Push]:
+    """A path's poses (N, 3), split where the label of the edge into a pose (``labels``,
+    N) changes: each run is one push by one pusher."""
+    pushes: list[Push] = []
+    run: list[int] = [0]
+    label = labels[1] if len(labels) > 1 else -1
+    for k in range(1, len(poses)):
+        lab = labels[k]
+        if len(run) > 1 and lab != label:
+            pushes.append(_push(model, poses[run], label, step))
+            run = [run[-1]]
+        label = lab
+        run.append(k)
+    if len(run) > 1:
+        pushes.append(_push(model, poses[run], label, step))
+    return pushes
 
 
 def unit_steps(poses: Array, step: float, rho: float) -> Array:

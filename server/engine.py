@@ -126,6 +126,8 @@ def plan_here(
     """One plan in this process, wherever it runs (a task or the scene's actor).
 
     ``options``: ``first_plan`` (stop at the first plan that reaches the goal),
+    ``best_plans`` (each progress event after the best plan changed carries it as
+    ``best_plan``, JSON: the scene plays it while the search goes on),
     ``progress_interval`` (s between progress events) and planner overrides. ``emit``
     gets each progress event: the planner's counters and the tree edges (E, 2, 3)
     (parent q, child q; m, m, rad) added since the last one, as little-endian bytes.
@@ -136,11 +138,13 @@ def plan_here(
 
     options = dict(options)
     first_plan = bool(options.pop("first_plan", False))
+    best_plans = bool(options.pop("best_plans", False))
     interval = float(options.pop("progress_interval", PROGRESS_INTERVAL))
     found = False
     last = 0.0
     edges: list[np.ndarray] = []
     labels: list[np.ndarray] = []
+    best: list[str] = []  # the best plan so far (JSON), until it is sent
 
     def on_progress(p) -> None:
         nonlocal found, last
@@ -148,8 +152,10 @@ def plan_here(
         if len(p.new_edges):
             edges.append(p.new_edges)
             labels.append(p.new_labels)
+        if best_plans and p.best_plan is not None:
+            best[:] = [p.best_plan.model_dump_json()]
         now = time.monotonic()
-        if not p.done and now - last < interval:
+        if not p.done and now - last < interval and not best:
             return
         last = now
         e = np.concatenate(edges) if edges else np.zeros((0, 2, 3))
@@ -165,6 +171,8 @@ def plan_here(
             "temperature": finite(p.temperature),
             "done": bool(p.done),
         }
+        if best:
+            progress["best_plan"] = best.pop()
         emit(
             {
                 "kind": "progress",

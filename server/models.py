@@ -249,6 +249,11 @@ class JobSubmitted(BaseModel):
     events: str
 
 
+class SwitchOverPoint(BaseModel):
+    time_s: float | None = None
+    switch_overs: int
+
+
 class PlanSummary(BaseModel):
     found: bool | None = None
     reason: str | None = None
@@ -262,6 +267,16 @@ class PlanSummary(BaseModel):
     final_angle_error_rad: float | None = None
     blocked: Blocked | None = Field(
         None, description="When no plan was found in the budget: what blocked the search."
+    )
+    threshold: int | None = Field(None, description="The switch-over threshold searched for.")
+    threshold_met: bool | None = Field(
+        None,
+        description="The plan has at most `threshold` switch-overs (the search stopped "
+        "there); false with found: the best plan of the budget, above it.",
+    )
+    first_plan_time_s: float | None = Field(None, description="When the first plan came, s.")
+    history: list[SwitchOverPoint] = Field(
+        [], description="Each improvement of the best plan: when, and its switch-overs."
     )
 
 

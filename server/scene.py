@@ -305,9 +305,9 @@ class LiveScene:
 
     def _start_plan(self) -> None:
         overrides: dict[str, Any] = {}
+        first_plan = bool(self.gui.first_plan.value)
         self.job = self.worker.submit(
-            self.scenario_json(),
-            overrides | {"first_plan": bool(self.gui.first_plan.value)},
+            self.scenario_json(), overrides | {"first_plan": first_plan, "best_plans": True}
         )
         self._clear_plan()
         self._cost_t, self._cost_v = [], []
@@ -328,7 +328,7 @@ class LiveScene:
             stale=False,
             pushes=[],
             end_pose=None,
-            threshold=None,
+            threshold=None if first_plan else self.scenario.spec.planner.max_switch_overs,
         )
 
     def _on_worker(self, msg) -> None:
@@ -355,13 +355,24 @@ class LiveScene:
                     np.asarray(self._cost_v[-500:]),
                 )
                 self.gui.cost_plot.visible = True
+        best = {} if p.get("best_plan") is None else self._show_best(p["best_plan"])
         self._render_stats(
             planning_time_s=p["elapsed"],
             nodes=p["nodes"],
             iterations=p["iteration"],
             switch_overs=p["best_switch_overs"],
             best_cost=p["best_cost"],
+            **best,
         )
+
+    def _show_best(self, plan_json: str) -> dict[str, Any]:
+        """Play the search's best plan so far (the search goes on); its status fields."""
+        plan = Plan.model_validate_json(plan_json)
+        if self.status.get("stale"):
+            return {}
+        self.plan = plan
+        self._load_playback(plan)
+        return {"pushes": [p.pusher for p in plan.pushes], "end_pose": plan.poses()[-1].tolist()}
 
     def _on_done(self, plan: Plan, stopped_by: str | None = None) -> None:
         self.plan = plan

@@ -38,6 +38,8 @@ def reason_words(status: dict[str, Any], scenario: Scenario) -> str:
         return reason
     if state == "stopped" and not status.get("found"):
         return "stopped before any plan reached the goal"
+    if state == "stopped":
+        return stopped_words(status)
     budget, _, blocked = reason.partition(": ")  # the planner's "budget: what blocked it"
     if budget in BUDGETS:
         nodes = status.get("nodes") or 0
@@ -63,8 +65,30 @@ def reason_words(status: dict[str, Any], scenario: Scenario) -> str:
     return reason  # the planner's own words (goal refused, search blocked, ...)
 
 
+def stopped_words(status: dict[str, Any]) -> str:
+    """Stopped with a plan: it is the best found so far, against the threshold."""
+    threshold, sw = status.get("threshold"), status.get("switch_overs")
+    if threshold is None or sw is None or sw <= threshold:
+        return "stopped: the best plan found so far"
+    return f"stopped: the best plan found so far, above the threshold of ≤ {threshold}"
+
+
 def _switch_overs(n) -> str:
     return f"{n} switch-over" + ("" if n == 1 else "s")
+
+
+def planning_words(status: dict[str, Any], t: float) -> str:
+    """The status while the search runs: before a plan, its size; once it has one, that
+    it is shown and what the search goes on for (the switch-over threshold)."""
+    nodes = status.get("nodes", 0)
+    if status.get("best_cost") is None:
+        return f"**planning…** {t:.2f} s, {nodes} nodes"
+    sw = status.get("switch_overs")
+    threshold = status.get("threshold")
+    head = f"**plan found** ({_switch_overs(sw)})"
+    if threshold is None or sw is None or sw <= threshold:
+        return f"{head}, finishing… {t:.1f} s, {nodes} nodes"
+    return f"{head}, still searching for ≤ {threshold} … {t:.1f} s, {nodes} nodes"
 
 
 def status_line(status: dict[str, Any]) -> str:
@@ -74,9 +98,7 @@ def status_line(status: dict[str, Any]) -> str:
     why = status.get("reason_text") or ""
     t = status.get("planning_time_s") or 0.0
     if state in ("planning", "stopping"):
-        best = status.get("best_cost")
-        extra = "" if best is None else f", a plan with {_switch_overs(status.get('switch_overs'))}"
-        head = f"**planning…** {t:.2f} s, {status.get('nodes', 0)} nodes{extra}"
+        head = planning_words(status, t)
     elif state == "error":
         head = f"⚠ **error**: {why}"
     elif status.get("found"):

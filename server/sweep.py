@@ -6,7 +6,9 @@ A :class:`Sweep` is a grid of override values (``pusher_friction``, ``finger_fri
 :class:`~server.engine.Engine` of its own, rows written as they finish, resumable from the
 output file) and in ``POST /api/batches`` (as jobs of the server's job manager); both give
 one table row per plan, :func:`table_row`, and the same maps, :func:`plot_maps`: success
-rate, median switch-overs and median planning time over any two swept axes.
+rate, median switch-overs and median planning time over any two swept axes. A plan that
+reaches the goal counts as found whether or not it met the switch-over threshold (the
+row's ``threshold_met`` says which); its switch-overs are the second map.
 
 Nothing here imports FastAPI; matplotlib is imported only to draw.
 """
@@ -39,6 +41,7 @@ SUMMARY_COLUMNS = (
     "found",
     "reason",
     "switch_overs",
+    "threshold_met",
     "pushes",
     "planning_time_s",
     "iterations",
@@ -202,6 +205,7 @@ def to_csv(rows: Iterable[dict[str, Any]]) -> str:
 
 _INTS = {"index", GOAL_AXIS, "seed", "switch_overs", "pushes", "iterations", "tree_size"}
 _STRS = {"status", "reason", "error", "overrides"}
+_BOOLS = {"found", "threshold_met"}
 
 
 def _parse(column: str, text: str) -> Any:
@@ -209,7 +213,7 @@ def _parse(column: str, text: str) -> Any:
         return None
     if column in _STRS:
         return text
-    if column == "found":
+    if column in _BOOLS:
         return text == "True"
     if column in _INTS:
         return int(text)
@@ -246,7 +250,7 @@ def _arrow_schema(pa):
     def kind(c: str):
         if c in _STRS:
             return pa.string()
-        if c == "found":
+        if c in _BOOLS:
             return pa.bool_()
         if c in _INTS:
             return pa.int64()

@@ -634,6 +634,21 @@ def plan_summary(plan: dict[str, Any]) -> dict[str, Any]:
         "final_position_error_m": finite(err.get("position_m")),
         "final_angle_error_rad": finite(err.get("angle_rad")),
         "blocked": plan.get("blocked"),
+        **threshold_summary(plan),
+    }
+
+
+def threshold_summary(plan: dict[str, Any]) -> dict[str, Any]:
+    """The switch-over threshold and how the search got to its plan: whether the plan
+    is at or under it, and each improvement of the best plan (time, switch-overs)."""
+    history = plan.get("history") or []
+    return {
+        "threshold": plan.get("threshold"),
+        "threshold_met": bool(plan.get("threshold_met")),
+        "first_plan_time_s": finite(history[0]["time_s"]) if history else None,
+        "history": [
+            {"time_s": finite(h["time_s"]), "switch_overs": h["switch_overs"]} for h in history
+        ],
     }
 
 

@@ -157,3 +157,29 @@ def test_batch_goals_and_items_and_cancel(api):
     batch = wait_for_batch(api, batch_id)
     assert batch["items"][1]["status"] == "cancelled"
     assert batch["items"][0]["overrides"] == {"seed": 1}
+
+
+def test_a_plan_above_the_threshold_is_found_and_its_summary_says_so(api):
+    """A random pivot goal whose every plan switches pushers (threshold 0): the job is
+    done with a plan, and the summary carries the threshold, that it was not met, when
+    the first plan came and each improvement's switch-overs, ending with the plan's."""
+    r = api.post(
+        "/api/plans",
+        json={
+            "scenario": "square-prism-pivot",
+            "goal": [0.0066, 0.0006, -1.0158],
+            "seed": 1,
+            "time_limit": 2.0,
+        },
+    )
+    assert r.status_code == 202, r.text
+    job = wait_for_job(api, r.json()["id"])
+    summary = job["summary"]
+    assert job["status"] == "done" and summary["found"] is True
+    assert summary["threshold"] == 0 and summary["threshold_met"] is False
+    assert summary["reason"] == "time limit" and summary["switch_overs"] > 0
+    history = summary["history"]
+    assert history and history[-1]["switch_overs"] == summary["switch_overs"]
+    sw = [h["switch_overs"] for h in history]
+    assert sw == sorted(sw, reverse=True)
+    assert summary["first_plan_time_s"] == history[0]["time_s"] < summary["planning_time_s"]

@@ -551,3 +551,44 @@ def test_export_says_busy_when_every_build_slot_is_taken(scene):
     name, data = downloads.get(timeout=60)
     assert name.endswith("-replay.html") and b"__VISER_EMBED_DATA__" in data
     assert "export: busy" not in scene.gui.errors.content
+
+
+HARD_GOAL = [-0.01777, 0.019885, 0.757583]
+"""A random goal of the high-friction square (bench --random, goal 3) whose plans all
+switch pushers: above the scenario's threshold of 0 for the whole budget."""
+
+
+@pytest.mark.usefixtures("restores")
+def test_the_best_plan_so_far_plays_while_the_search_goes_on_and_stop_keeps_it(scene):
+    """While the search looks for a plan at the threshold, the status line says a plan was
+    found and what it searches for, and the scene already plays that plan; Stop ends the
+    search and keeps it, said as the best found so far."""
+    job = settled(scene)["job"]
+    first_plan = scene.gui.first_plan.value
+    scene.gui.first_plan.value = False  # "Search on until ≤ switch-overs"
+    try:
+        check_best_plan_so_far(scene, job)
+    finally:
+        scene.gui.first_plan.value = first_plan
+
+
+def check_best_plan_so_far(scene, job: int) -> None:
+    scene.post("edit", {"goal": HARD_GOAL, "planner": {"time_limit": 20.0, "seed": 3}})
+    deadline = time.monotonic() + 15.0
+    while time.monotonic() < deadline:
+        st = scene.state()
+        playing = len(scene.poses) >= 2 and "still searching" in scene.gui.status.content
+        if st["job"] > job and st["state"] == "planning" and playing:
+            break
+        time.sleep(0.02)
+    else:
+        raise AssertionError(f"no plan shown while planning: {scene.state()}")
+    content = scene.gui.status.content
+    assert "plan found" in content and "still searching for ≤ 0" in content, content
+    shown = len(scene.poses)
+    scene.post("stop")
+    st = wait_finished(scene, job)
+    assert st["state"] == "stopped" and st["found"] and st["switch_overs"] > 0
+    assert len(scene.poses) >= 2 and not scene.gui.play.disabled
+    assert "stopped: the best plan found so far" in scene.gui.status.content
+    assert shown >= 2

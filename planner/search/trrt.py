@@ -36,6 +36,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from planner.mechanics.geometry import Array, sphere_points
+from planner.search.anytime import push_shortcut
 
 MotionValidator = Callable[[Array, Array], Array]
 StateValidator = Callable[[Array], Array]
@@ -47,6 +48,11 @@ _CHUNK = 8
 # Steering: how much nearer (in cosine) another label's step must aim than the branch's
 # own label's to switch over.
 _KEEP_LABEL_BONUS = 0.3
+# Steering: where a switch-over would take the branch past the threshold, it keeps its
+# pusher only while that pusher's closest step aims at least this much (cosine) towards
+# the target; a branch that kept it for any progress at all wandered along curved
+# pushes far from the goal.
+_KEEP_MIN_TOWARD = 0.5
 # Unit steps towards the goal checked ahead for each goal-extension candidate.
 _GOAL_LOOKAHEAD = 12
 
@@ -79,7 +85,10 @@ class TRRTSettings:
     """Probability of sampling around the goal (normal, ``goal_region_sigma`` in metric)."""
     goal_region_sigma: float = 5e-3
     shortcut_rate: float = 0.2
-    """Once a plan exists, the fraction of iterations spent shortcutting it."""
+    """Once a plan exists, the fraction of iterations spent shortcutting it by a straight
+    push."""
+    push_shortcut_rate: float = 0.3
+    """... by one pusher's steered push through its later pushes (with a ``steer``)."""
     keep_pusher_rate: float = 0.4
     """Fraction of random extensions that only take steps with the parent's pusher."""
     steer_goal_rate: float = 1.0
@@ -120,6 +129,11 @@ class Progress:
     new_labels: Array
     """(E,) label of each new edge."""
     done: bool = False
+    best_path: tuple[Array, Array] | None = None
+    """When the best plan changed since the last report: its nodes' configurations
+    (N, 3) and the label of the edge into each (N,) (the root's: NO_LABEL)."""
+    best_plan: object | None = None
+    """What the caller's layer makes of ``best_path`` (planning: a Plan)."""
 
 
 class Tree:
@@ -480,6 +494,16 @@ class TRRTStar:
             if not history or (n_sw, c) < (history[-1][3], history[-1][2]):
                 history.append((self.clock() - t0, it, c, n_sw, tree.size))
 
+        reported_best: list = [None]
+
+        def best_path() -> tuple[Array, Array] | None:
+            """The best plan's path, if it changed since the last report."""
+            if best is None or (best, best_key(*best)) == reported_best[0]:
+                return None
+            reported_best[0] = (best, best_key(*best))
+            nodes, labels = tree.path(*best)
+            return tree.q[nodes].copy(), np.asarray(labels)
+
         def report(done: bool = False) -> None:
             nonlocal reported, last_report
             idx = np.arange(reported, tree.size)
@@ -496,6 +520,7 @@ class TRRTStar:
                     new_edges=np.stack([tree.q[par], tree.q[idx]], axis=1),
                     new_labels=lab,
                     done=done,
+                    best_path=best_path(),
                 )
             )
             reported = tree.size
@@ -525,11 +550,18 @@ class TRRTStar:
                 report()
             it += 1
             only = None
-            if best is not None and self.rng.random() < s.shortcut_rate:
+            if best is not None:
                 # Anytime phase: try to replace a stretch of the best path that switches
-                # pushers by one straight push.
-                self._shortcut(tree, nn, *tree.path(*best))
-                continue
+                # pushers by one straight push, or by one pusher's steered push.
+                u = self.rng.random()
+                if u < s.shortcut_rate:
+                    self._shortcut(tree, nn, *tree.path(*best))
+                    continue
+                if self.steer is not None and u < s.shortcut_rate + s.push_shortcut_rate:
+                    for node in push_shortcut(self, run, *tree.path(*best)):
+                        if self.in_goal(tree.q[node], goal) and tree.rest[node]:
+                            goal_nodes.append(node)
+                    continue
             u = self.rng.random()
             if u < s.goal_bias:
                 path = tree.path(*best)[0] if best is not None else []
@@ -680,12 +712,21 @@ class TRRTStar:
         return sw <= limit
 
     def _steered_step(
-        self, q: Array, gap: Array, dist: float, labels: Array, current: int
+        self,
+        q: Array,
+        gap: Array,
+        dist: float,
+        labels: Array,
+        current: int,
+        min_toward: float | None = None,
     ) -> tuple[tuple[int, Array, Array] | None, str]:
         """The feasible unit step from q (3,) closest to the direction ``gap`` (3,) (at
-        most ``dist`` long) with one of ``labels`` (P,), ``current`` preferred: (label,
-        dq, every label's verdict on it), or None and why not."""
+        most ``dist`` long) with one of ``labels`` (P,), ``current`` preferred, aiming
+        more than ``min_toward`` (cosine; default ``steer_min_progress``) towards it:
+        (label, dq, every label's verdict on it), or None and why not."""
         s = self.s
+        if min_toward is None:
+            min_toward = s.steer_min_progress
         preference = np.where(labels, 0.0, -np.inf)
         if current >= 0:
             preference[current] += _KEEP_LABEL_BONUS
@@ -694,7 +735,7 @@ class TRRTStar:
             return None, "not_stable"
         label, step = got
         toward = float((step * self.scale) @ (gap * self.scale)) / (s.step * dist)
-        if toward <= s.steer_min_progress:
+        if toward <= min_toward:
             return None, "no_progress"
         dq = step * (min(s.step, dist) / s.step)
         # Every label that can make the step (and the shortened last one).
@@ -704,13 +745,20 @@ class TRRTStar:
         return (label, dq, step_ok), ""
 
     def _extend_steered(
-        self, run: _Search, parent: int, target: Array, only: int | None = None
+        self,
+        run: _Search,
+        parent: int,
+        target: Array,
+        only: int | None = None,
+        arrive: float = 0.0,
+        transition: bool = True,
     ) -> list[int]:
         """:meth:`_extend` with steering: each unit step goes straight at ``target`` if
         some label can make it, else takes the feasible step closest to that direction
         (``steer``, the branch's own label preferred); the branch stops where no label can
-        move towards the target, at the transition test, where the grasp is lost, or when
-        the budget ends."""
+        move towards the target, at the transition test (unless ``transition`` is off),
+        where the grasp is lost, within ``arrive`` of the target, or when the budget
+        ends."""
         s = self.s
         tree = run.tree
         allowed = np.ones(self.labels, dtype=bool)
@@ -760,7 +808,7 @@ class TRRTStar:
             at += 1
             labels, got, why = straight_ok & keep, None, ""
             if not labels.any():
-                got, why = self._steered_step(q, gap, dist, keep, current)
+                got, why = self._steered_step(q, gap, dist, keep, current, _KEEP_MIN_TOWARD)
                 if got is None and (ok & ~keep).any():
                     labels = straight_ok & ok
                     if not labels.any():
@@ -777,7 +825,7 @@ class TRRTStar:
                 self.stats["steered"] += 1
                 q_new = q + dq
             new_cost = float(self.distance(q_new, run.goal)) / run.goal_scale
-            if not self._transition_test(new_cost - cost):
+            if transition and not self._transition_test(new_cost - cost):
                 break
             if on_line >= 0:
                 if valid is None:
@@ -809,6 +857,8 @@ class TRRTStar:
                 # (each step at most the remaining distance, at an angle to it), adding
                 # nodes and, as the direction turns, switch-overs.
                 self.stats["steered_arrived"] += 1
+                break
+            if arrive > 0.0 and float(self.distance(q, target)) <= arrive:
                 break
         return added
 
