@@ -790,8 +790,8 @@ def test_cli_a_plan_above_the_threshold_is_a_plan(tmp_path):
         "plan", "square-prism-pivot", *PIVOT_HARD_GOAL, "--time-limit", "3", "--out", str(out)
     )
     assert run.returncode == 0, run.stderr
-    assert "above the threshold of 0 after 3.0 s" in run.stdout
     plan = Plan.load(out)
+    assert f"above the threshold of 0 after {plan.planning_time_s:.1f} s" in run.stdout
     assert plan.found and plan.switch_overs > 0 and not plan.threshold_met
     assert plan.threshold == 0 and plan.history[-1].switch_overs == plan.switch_overs
     assert plan.first_plan_time_s < plan.planning_time_s

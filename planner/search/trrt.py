@@ -87,7 +87,7 @@ class TRRTSettings:
     shortcut_rate: float = 0.2
     """Once a plan exists, the fraction of iterations spent shortcutting it by a straight
     push."""
-    push_shortcut_rate: float = 0.3
+    push_shortcut_rate: float = 0.15
     """... by one pusher's steered push through its later pushes (with a ``steer``)."""
     keep_pusher_rate: float = 0.4
     """Fraction of random extensions that only take steps with the parent's pusher."""
