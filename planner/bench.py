@@ -1,7 +1,8 @@
 """``prepush bench``: the paper's Table II regrasps, N seeded trials each, beside the paper.
 
-Every plan is re-checked step by step (:func:`planner.plan.recheck`) before it counts as a
-success; ``--verify`` also replays it in MuJoCo.
+Every plan is re-checked step by step (:func:`planner.plan.recheck`) and must be at or
+under the scenario's switch-over threshold before it counts as a success; ``--verify``
+also replays it in MuJoCo.
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ class Trial:
     tree_size: int
     iterations: int
     pushers: str
+    threshold_met: bool = False
+    """The plan has at most the scenario's max_switch_overs (a success needs it)."""
     replay: dict | None = None
     replay_gap: dict | None = None
     """The replay with break-before-make switch-overs (the same as ``replay`` when the
@@ -59,7 +62,10 @@ class Row:
 
     @property
     def success_rate(self) -> float:
-        return sum(t.found and t.rechecked for t in self.trials) / len(self.trials)
+        """Plans at or under the switch-over threshold that re-check (a plan above it,
+        the best of the budget, is no Table II success)."""
+        ok = sum(t.found and t.rechecked and t.threshold_met for t in self.trials)
+        return ok / len(self.trials)
 
     def summary(self) -> dict:
         times = [t.time_s for t in self.trials]
@@ -123,6 +129,7 @@ def run_trial(
         tree_size=plan.tree_size,
         iterations=plan.iterations,
         pushers=" > ".join(p.pusher for p in plan.pushes),
+        threshold_met=plan.threshold_met,
     )
     return trial, plan
 
