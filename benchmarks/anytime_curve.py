@@ -102,13 +102,17 @@ def plot(results: dict[str, list[dict]], budget: float, path: str) -> None:
         # A goal without a plan yet counts as worse than any plan (it pulls the
         # percentiles up, never down).
         filled = np.where(np.isnan(sw), np.inf, sw)
-        med = np.median(filled, axis=0)
-        p90 = np.percentile(filled, 90, axis=0)
+        # (method "higher": a goal's own count, never a mean of two)
+        med = np.percentile(filled, 50, axis=0, method="higher")
+        p90 = np.percentile(filled, 90, axis=0, method="higher")
         (line,) = ax.step(t, np.where(np.isinf(med), np.nan, med), where="post", label=name)
         ax.step(
             t, np.where(np.isinf(p90), np.nan, p90), where="post", ls=":", color=line.get_color()
         )
     ax.set_xscale("log")
+    ticks = [t for t in TIMES if t <= budget]
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax.minorticks_off()
     ax.set_xlabel("time since the search started (s)")
     ax.set_ylabel("switch-overs of the best plan")
     ax.set_title(
