@@ -169,7 +169,9 @@ def test_a_plan_above_the_threshold_is_found_and_its_summary_says_so(api):
             "scenario": "square-prism-pivot",
             "goal": [0.0066, 0.0006, -1.0158],
             "seed": 1,
-            "time_limit": 2.0,
+            # An iteration budget, not a time budget: a loaded machine still gets plans.
+            "time_limit": 60.0,
+            "max_iterations": 300,
         },
     )
     assert r.status_code == 202, r.text
@@ -177,7 +179,7 @@ def test_a_plan_above_the_threshold_is_found_and_its_summary_says_so(api):
     summary = job["summary"]
     assert job["status"] == "done" and summary["found"] is True
     assert summary["threshold"] == 0 and summary["threshold_met"] is False
-    assert summary["reason"] == "time limit" and summary["switch_overs"] > 0
+    assert summary["reason"] == "iteration limit" and summary["switch_overs"] > 0
     history = summary["history"]
     assert history and history[-1]["switch_overs"] == summary["switch_overs"]
     sw = [h["switch_overs"] for h in history]
