@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 
+from planner.progress_line import progress_line
 from planner.scenario import ScenarioError, load_scenario
 
 
@@ -46,15 +47,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 def given_options(args: argparse.Namespace, *names: str) -> dict:
     """The options among ``names`` that were given on the command line (not None)."""
     return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
-
-
-def progress_line(fraction: float, text: str, *, last: bool, width: int = 30) -> None:
-    """One line of progress on stderr, redrawn in place: a bar ``fraction`` full, then
-    ``text``; ``last`` ends the line."""
-    n = int(width * min(max(fraction, 0.0), 1.0))
-    end = "\n" if last else ""
-    sys.stderr.write(f"\r[{'#' * n}{'-' * (width - n)}] {text}   {end}")
-    sys.stderr.flush()
 
 
 def _progress_bar(time_limit: float):
@@ -269,10 +261,21 @@ def _add_scenario_commands(sub) -> None:
     p.set_defaults(func=cmd_scenario_from_mesh)
 
 
+def _version() -> str:
+    """The installed distribution's version (from its metadata, as pip reports it)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("prepush")
+    except metadata.PackageNotFoundError:  # run from a checkout that was never installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="prepush", description="Stable prehensile pushing: check, plan, replay, serve."
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("check", help="is one small motion a stable push? (JSON answer)")

@@ -43,7 +43,7 @@ from planner.scenario import (
 )
 from server.engine import Engine, ScenePlanner
 from server.replay_html import ReplayBusy, build_slot_now, replay_html
-from server.scene_fields import FieldError
+from server.scene_fields import FieldError, read_commit
 from server.scene_gui import SceneGui
 from server.scene_nodes import world_poses
 from server.scene_objects import (
@@ -61,6 +61,7 @@ from server.scene_objects import (
 )
 from server.scene_status import key_html, reason_words, status_line
 from server.scene_views import WRENCH_SIZE, TreeView, WrenchView
+from server.web_pages import WEB_DIR
 
 DEFAULT_SCENARIO = "square-prism-offset-high-friction"
 DEBOUNCE_S = 0.15
@@ -70,13 +71,12 @@ FRAME_S = 1 / 30
 EXPORT_BUSY = "export: busy"
 """How the scene says every replay build slot is taken (the message then says why)."""
 
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
 
 @functools.cache
 def scene_index() -> bytes:
-    """Viser's prebuilt client page with ``web/scene_inputs.js`` inlined: the numeric
+    """Viser's prebuilt client page with ``server/web/scene_inputs.js`` inlined: the numeric
     fields commit on Enter and when a box loses focus (see server/scene_fields.py), and
     a slider's number box sends one value then, or puts back the value in use."""
     page = VISER_INDEX.read_text(encoding="utf-8")
@@ -503,27 +503,26 @@ class LiveScene:
     def _on_select(self, _name) -> None:
         self.gui.show_selected(self.scenario, self.gui.selected_index(self.scenario))
 
-    def _on_commit(self, group: str) -> None:
-        """A form's numeric fields committed (Enter, or leaving a box): parse the drafts, let
-        the scenario's validation judge them, and show the values in use on every page."""
+    def _on_commit(self, payload: tuple[str, list[str]]) -> None:
+        """A form's numeric fields committed (Enter, or leaving a box) with the texts its
+        page sent: parse them, let the scenario's validation judge them, and show the
+        values in use on every page (server/scene_fields.py)."""
+        group, texts = payload
         fields = self.gui.groups[group]
-        if not any(f.edited for f in fields):
-            return
         try:
-            typed = [f.typed() for f in fields]
+            commit = read_commit(fields, texts)
         except FieldError as exc:
             self._error(
                 f"change refused, the fields show what is used — **{exc.label}**: {exc.reason}"
             )
             self._revert()
             return
-        if all(t == f.typed_used() for t, f in zip(typed, fields, strict=True)):
-            for f in fields:  # '202.0' for 202: nothing changes, the box shows it as used
+        if commit.values is None:
+            for f in fields:  # '202.0' for 202: the box shows the value in use
                 f.handle.value = f.shown
+            self.gui.errors.content = commit.note
             return
-        values = [f.si() for f in fields]
-        typed = ", ".join(f"**{f.label}** {f.draft.strip()!r}" for f in fields if f.edited)
-        asked = f"{typed} → "
+        values, asked = commit.values, commit.asked
         if group == "mass":
             if self._apply({"object": {"mass": values[0]}}, asked=asked):
                 self.gui.mass.show(self.scenario.spec.object.mass)

@@ -8,7 +8,7 @@ while the server's scenario is unchanged; a valid mass re-plans and both boxes s
 
 A slider's own number box (viser's, beside the track) emptied itself on letters while the
 slider kept its value, and sent each keystroke that parsed ("0" of "0.7"). Its keystrokes
-are a draft now (web/scene_inputs.js): letters revert to the value in use with a note, and
+are a draft now (server/web/scene_inputs.js): letters revert to the value in use with a note, and
 a valid number is sent once, on Enter, and shown on every page.
 """
 
@@ -161,3 +161,120 @@ def test_a_draft_stays_in_its_page_until_committed(browser, fields_scene):
         box_shows(page, LABEL, "150")
     editor.close()
     watcher.close()
+
+
+def block_main_thread(page, ms: int) -> None:
+    """Keep the page's main thread busy for ``ms`` (a loaded machine's slow frame): timers
+    that came due meanwhile then fire back to back."""
+    page.evaluate("ms => { const t = performance.now(); while (performance.now() - t < ms); }", ms)
+
+
+def test_a_commit_carries_its_text_on_a_busy_page(browser, fields_scene):
+    """Enter commits what the boxes hold even when the page stalls right after it: both
+    goal boxes typed, Enter, then 400 ms of a busy main thread. (The drafts were handed to
+    viser by timers 80 ms apart, and viser sends only the newest message per 50 ms: timers
+    firing back to back let the form's submit replace Goal z's update, the server saw no
+    draft for it, and Goal z's text was lost without a word.)"""
+    server = fields_scene
+    st = settled(server, state(server)["job"] - 1)
+    page = open_page(browser, server.url + "/scene/", 1280, 800)
+    box_shows(page, "Goal z (mm)", f"{st['scenario']['goal'][1] * 1e3:g}")
+    gui_input(page, "Goal x (mm)").fill("15")
+    gui_input(page, "Goal z (mm)").fill("1")
+    gui_input(page, "Goal z (mm)").press("Enter")
+    block_main_thread(page, 400)
+    planned = settled(server, st["job"])
+    assert planned["scenario"]["goal"] == pytest.approx([0.015, 0.001, 0.0])
+    box_shows(page, "Goal x (mm)", "15")
+    box_shows(page, "Goal z (mm)", "1")
+    page.close()
+
+
+TEXT_FIELDS = (
+    "Mesh density (kg/m³)",
+    "Mass (g)",
+    "Start x (mm)",
+    "Start z (mm)",
+    "Start θ (deg)",
+    "Length (mm, 0 = point)",
+    "Goal x (mm)",
+    "Goal z (mm)",
+    "Goal θ (deg)",
+    "Seed",
+    "Search on until ≤ switch-overs",
+)
+SLIDERS = (
+    "Finger friction μ",
+    "Grip force (N)",
+    "μ left",
+    "μ right",
+    "μ bottom",
+    "Along boundary (mm)",
+    "Time budget (s)",
+    "Robustness margin",
+    "Step",
+    "Speed (steps/s)",
+)
+CHECKBOXES = (
+    "Stop at first plan",
+    "Re-plan on change",
+    "Play new plans",
+    "Tree (C-space)",
+    "Wrench space",
+    "Force arrows",
+)
+DROPDOWNS = ("Scenario", "Mesh units", "Edit pusher")
+UNNAMED = re.compile(
+    r"^\s*- (textbox|slider|spinbutton|checkbox|combobox|searchbox)\b(?! \")", re.M
+)
+"""A line of Playwright's ARIA snapshot for a control without a name (``- textbox: "0"``;
+a named one reads ``- textbox "Mass (g)": "202"``)."""
+
+
+def test_every_input_is_named_by_its_label(browser, fields_scene):
+    """Each input's accessible name is its row's visible label: a text field is found by
+    ``get_by_label`` and is the box beside that label; a slider and its number box by
+    their roles and the label; and the page has no unnamed control."""
+    server = fields_scene
+    page = open_page(browser, server.url + "/scene/", 1280, 900)
+    for label in TEXT_FIELDS:
+        found = page.get_by_label(label, exact=True)
+        assert found.count() == 1, label
+        beside = gui_input(page, label).element_handle()
+        assert found.evaluate("(el, beside) => el === beside", beside), label
+        assert page.get_by_role("textbox", name=label, exact=True).count() == 1, label
+    for label in SLIDERS:
+        assert page.get_by_role("slider", name=label, exact=True).count() == 1, label
+        box = page.get_by_role("textbox", name=label, exact=True)
+        assert box.count() == 1, label
+        assert box.evaluate(
+            "(el, beside) => el === beside", gui_input(page, label).element_handle()
+        )
+    for label in CHECKBOXES:
+        named = page.get_by_role("checkbox", name=label, exact=True, include_hidden=True)
+        assert named.count() == 1, label
+    for label in DROPDOWNS:
+        assert page.get_by_role("combobox", name=label, exact=True).count() == 1, label
+    unnamed = UNNAMED.findall(page.locator("body").aria_snapshot())
+    assert not unnamed, page.locator("body").aria_snapshot()
+    page.close()
+
+
+def test_a_commit_with_nothing_to_change_says_so(browser, fields_scene):
+    """Enter on a box that shows the value in use, or the same number written otherwise,
+    changes nothing, re-plans nothing, and says so."""
+    server = fields_scene
+    st = settled(server, state(server)["job"] - 1)
+    shown = f"{st['scenario']['mass'] * 1e3:g}"
+    page = open_page(browser, server.url + "/scene/", 1280, 800)
+    box_shows(page, LABEL, shown)
+    gui_input(page, LABEL).press("Enter")
+    says(page, rf"nothing to commit: Mass \(g\) {shown} in use")
+    type_into(page, "Goal z (mm)", "abc")  # another message in its place
+    says(page, r"change refused")
+    type_into(page, LABEL, f"{shown}.00")
+    says(page, rf"nothing to commit: Mass \(g\) {shown} in use")
+    box_shows(page, LABEL, shown)
+    now = state(server)
+    assert now["job"] == st["job"] and now["scenario"]["mass"] == st["scenario"]["mass"]
+    page.close()
