@@ -36,6 +36,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from planner.mechanics.geometry import Array, sphere_points
+from planner.search.anytime import push_shortcut
 
 MotionValidator = Callable[[Array, Array], Array]
 StateValidator = Callable[[Array], Array]
@@ -47,6 +48,11 @@ _CHUNK = 8
 # Steering: how much nearer (in cosine) another label's step must aim than the branch's
 # own label's to switch over.
 _KEEP_LABEL_BONUS = 0.3
+# Steering: where a switch-over would take the branch past the threshold, it keeps its
+# pusher only while that pusher's closest step aims at least this much (cosine) towards
+# the target; a branch that kept it for any progress at all wandered along curved
+# pushes far from the goal.
+_KEEP_MIN_TOWARD = 0.5
 # Unit steps towards the goal checked ahead for each goal-extension candidate.
 _GOAL_LOOKAHEAD = 12
 
@@ -60,6 +66,10 @@ class TRRTSettings:
     goal_angle_tolerance: float = math.radians(1.0)
     goal_bias: float = 0.1
     max_switch_overs: int = 0
+    """The stopping threshold: the search ends once its best plan has at most this many
+    switch-overs (or at its budget, with the best plan it has). Never a cap."""
+    switch_over_cap: int | None = None
+    """A hard cap: no branch switches over more often than this (None: no cap)."""
     time_limit: float = 5.0
     max_iterations: int = 200_000
     max_nodes: int = 200_000
@@ -75,7 +85,10 @@ class TRRTSettings:
     """Probability of sampling around the goal (normal, ``goal_region_sigma`` in metric)."""
     goal_region_sigma: float = 5e-3
     shortcut_rate: float = 0.2
-    """Once a plan exists, the fraction of iterations spent shortcutting it."""
+    """Once a plan exists, the fraction of iterations spent shortcutting it by a straight
+    push."""
+    push_shortcut_rate: float = 0.15
+    """... by one pusher's steered push through its later pushes (with a ``steer``)."""
     keep_pusher_rate: float = 0.4
     """Fraction of random extensions that only take steps with the parent's pusher."""
     steer_goal_rate: float = 1.0
@@ -116,6 +129,11 @@ class Progress:
     new_labels: Array
     """(E,) label of each new edge."""
     done: bool = False
+    best_path: tuple[Array, Array] | None = None
+    """When the best plan changed since the last report: its nodes' configurations
+    (N, 3) and the label of the edge into each (N,) (the root's: NO_LABEL)."""
+    best_plan: object | None = None
+    """What the caller's layer makes of ``best_path`` (planning: a Plan)."""
 
 
 class Tree:
@@ -388,13 +406,16 @@ class TRRTStar:
         rows = np.arange(len(flat_cost))
         m = flat_cost.argmin(axis=1)
         shape = (*cost.shape[:-1], 1)
+        sw_m = switches.reshape(-1, self.labels)[rows, m].reshape(shape)
+        may_switch = np.asarray(rest)[..., None]
+        if self.s.switch_over_cap is not None:  # a switch-over past the hard cap: none
+            may_switch = may_switch & (sw_m < self.s.switch_over_cap)
         switched = flat_cost[rows, m].reshape(shape) + np.where(
-            np.asarray(rest)[..., None], self.s.switch_cost, np.inf
+            may_switch, self.s.switch_cost, np.inf
         )
         keep = cost <= switched
         leave = np.where(keep, cost, switched)
         from_label = np.where(keep, self._label_index, m.reshape(shape))
-        sw_m = switches.reshape(-1, self.labels)[rows, m].reshape(shape)
         sw = np.where(keep, switches, sw_m + 1)
         return leave, from_label, sw
 
@@ -457,14 +478,31 @@ class TRRTStar:
             cost = tree.cost[g].ravel()
             if not np.isfinite(cost).any():
                 return
-            sw = np.where(np.isfinite(cost), tree.switches[g].ravel(), np.iinfo(np.int64).max)
+            sw = tree.switches[g].ravel()
+            if s.switch_over_cap is not None:  # (a rewired subtree may have gained some)
+                cost = np.where(sw <= s.switch_over_cap, cost, np.inf)
+                if not np.isfinite(cost).any():
+                    return
+            sw = np.where(np.isfinite(cost), sw, np.iinfo(np.int64).max)
             fewest = np.flatnonzero(sw == sw.min())
             k = int(fewest[np.argmin(cost[fewest])])
             node, lab = int(g[k // self.labels]), k % self.labels
             if best is None or best_key(node, lab) < best_key(*best):
                 best = (node, lab)
-                n_sw, c = best_key(node, lab)
+            # A new best, or rewiring lowered the best's own cost: the history records it.
+            n_sw, c = best_key(*best)
+            if not history or (n_sw, c) < (history[-1][3], history[-1][2]):
                 history.append((self.clock() - t0, it, c, n_sw, tree.size))
+
+        reported_best: list = [None]
+
+        def best_path() -> tuple[Array, Array] | None:
+            """The best plan's path, if it changed since the last report."""
+            if best is None or (best, best_key(*best)) == reported_best[0]:
+                return None
+            reported_best[0] = (best, best_key(*best))
+            nodes, labels = tree.path(*best)
+            return tree.q[nodes].copy(), np.asarray(labels)
 
         def report(done: bool = False) -> None:
             nonlocal reported, last_report
@@ -482,6 +520,7 @@ class TRRTStar:
                     new_edges=np.stack([tree.q[par], tree.q[idx]], axis=1),
                     new_labels=lab,
                     done=done,
+                    best_path=best_path(),
                 )
             )
             reported = tree.size
@@ -511,11 +550,18 @@ class TRRTStar:
                 report()
             it += 1
             only = None
-            if best is not None and self.rng.random() < s.shortcut_rate:
+            if best is not None:
                 # Anytime phase: try to replace a stretch of the best path that switches
-                # pushers by one straight push.
-                self._shortcut(tree, nn, *tree.path(*best))
-                continue
+                # pushers by one straight push, or by one pusher's steered push.
+                u = self.rng.random()
+                if u < s.shortcut_rate:
+                    self._shortcut(tree, nn, *tree.path(*best))
+                    continue
+                if self.steer is not None and u < s.shortcut_rate + s.push_shortcut_rate:
+                    for node in push_shortcut(self, run, *tree.path(*best)):
+                        if self.in_goal(tree.q[node], goal) and tree.rest[node]:
+                            goal_nodes.append(node)
+                    continue
             u = self.rng.random()
             if u < s.goal_bias:
                 path = tree.path(*best)[0] if best is not None else []
@@ -655,24 +701,64 @@ class TRRTStar:
             return None
         return labels
 
-    def _within_switch_limit(self, tree: Tree, parent: int, current: int, sw: Array) -> Array:
+    def _within_threshold(self, tree: Tree, parent: int, current: int, sw: Array) -> Array:
         """(P,) labels ``parent`` can be left with without the branch (pushing with
         ``current``, -1 for none yet) switching past ``max_switch_overs``, or switching
         again if it already is past it. ``sw``: the switch-overs of the parent's
-        :meth:`arrival`."""
+        :meth:`arrival`. Steering prefers these; it is no cap."""
         limit = self.s.max_switch_overs
         if current >= 0:
             limit = max(limit, int(tree.switches[parent, current]))
         return sw <= limit
 
+    def _steered_step(
+        self,
+        q: Array,
+        gap: Array,
+        dist: float,
+        labels: Array,
+        current: int,
+        min_toward: float | None = None,
+    ) -> tuple[tuple[int, Array, Array] | None, str]:
+        """The feasible unit step from q (3,) closest to the direction ``gap`` (3,) (at
+        most ``dist`` long) with one of ``labels`` (P,), ``current`` preferred, aiming
+        more than ``min_toward`` (cosine; default ``steer_min_progress``) towards it:
+        (label, dq, every label's verdict on it), or None and why not."""
+        s = self.s
+        if min_toward is None:
+            min_toward = s.steer_min_progress
+        preference = np.where(labels, 0.0, -np.inf)
+        if current >= 0:
+            preference[current] += _KEEP_LABEL_BONUS
+        got = self.steer(q, gap, preference)  # type: ignore[misc]
+        if got is None:
+            return None, "not_stable"
+        label, step = got
+        toward = float((step * self.scale) @ (gap * self.scale)) / (s.step * dist)
+        if toward <= min_toward:
+            return None, "no_progress"
+        dq = step * (min(s.step, dist) / s.step)
+        # Every label that can make the step (and the shortened last one).
+        step_ok = self.motion_valid(q, dq)[0]
+        if not (step_ok & labels).any():
+            return None, "not_stable"
+        return (label, dq, step_ok), ""
+
     def _extend_steered(
-        self, run: _Search, parent: int, target: Array, only: int | None = None
+        self,
+        run: _Search,
+        parent: int,
+        target: Array,
+        only: int | None = None,
+        arrive: float = 0.0,
+        transition: bool = True,
     ) -> list[int]:
         """:meth:`_extend` with steering: each unit step goes straight at ``target`` if
         some label can make it, else takes the feasible step closest to that direction
         (``steer``, the branch's own label preferred); the branch stops where no label can
-        move towards the target, at the transition test, where the grasp is lost, or when
-        the budget ends."""
+        move towards the target, at the transition test (unless ``transition`` is off),
+        where the grasp is lost, within ``arrive`` of the target, or when the budget
+        ends."""
         s = self.s
         tree = run.tree
         allowed = np.ones(self.labels, dtype=bool)
@@ -702,7 +788,6 @@ class TRRTStar:
             dist = float(self.distance(q, target))
             if dist < 1e-6 * s.step:
                 break
-            length = min(s.step, dist)
             if at == len(feasible):
                 n = min(batch, math.ceil(dist / s.step - 1e-9), s.steer_max_steps - taken)
                 frac = np.minimum(np.arange(n + 1) * s.step / dist, 1.0)
@@ -710,39 +795,37 @@ class TRRTStar:
                 feasible = self.motion_valid(points[:-1], np.diff(points, axis=0))
                 at, batch, valid, line_rest = 0, min(2 * batch, _CHUNK), None, None
             q_new, on_line = points[at + 1], at
-            # Straight and steered steps alike: another switch-over past the limit would
-            # make no plan the search may stop at.
+            # Straight and steered steps alike take only labels the parent can be left with
+            # (reached with it, or switched to where the grasp holds; within the hard cap,
+            # if one is set). The threshold prunes nothing: it only ends the search. But
+            # where one more switch-over would take the branch past it, the branch keeps
+            # its pusher (``keep``) while that pusher has a step towards the target,
+            # straight or steered, and switches only where it has none.
             leave, _, sw = self.arrival(tree.cost[parent], tree.switches[parent], tree.rest[parent])
-            ok = allowed & self._within_switch_limit(tree, parent, current, sw)
-            step_ok = feasible[at]
-            labels = step_ok & ok
+            ok = allowed & np.isfinite(leave)
+            keep = ok & self._within_threshold(tree, parent, current, sw)
+            straight_ok = feasible[at]
             at += 1
+            labels, got, why = straight_ok & keep, None, ""
+            if not labels.any():
+                got, why = self._steered_step(q, gap, dist, keep, current, _KEEP_MIN_TOWARD)
+                if got is None and (ok & ~keep).any():
+                    labels = straight_ok & ok
+                    if not labels.any():
+                        got, why = self._steered_step(q, gap, dist, ok, current)
+            step_ok = straight_ok
             if not labels.any():
                 # Off the line: the next straight step starts a new one.
                 feasible, at, batch, on_line = feasible[:0], 0, 1, -1
-                preference = np.where(ok, 0.0, -np.inf)
-                if current >= 0:
-                    preference[current] += _KEEP_LABEL_BONUS
-                got = self.steer(q, gap, preference)  # type: ignore[misc]
                 if got is None:
-                    self.stats["not_stable"] += 1
+                    self.stats[why] += 1
                     break
-                current, step = got
-                toward = float((step * self.scale) @ (gap * self.scale)) / (s.step * dist)
-                if toward <= s.steer_min_progress:
-                    self.stats["no_progress"] += 1
-                    break
-                dq = step * (length / s.step)
-                # Every label that can make the step (and the shortened last one).
-                step_ok = self.motion_valid(q, dq)[0]
+                current, dq, step_ok = got
                 labels = step_ok & ok
-                if not labels.any():
-                    self.stats["not_stable"] += 1
-                    break
                 self.stats["steered"] += 1
                 q_new = q + dq
             new_cost = float(self.distance(q_new, run.goal)) / run.goal_scale
-            if not self._transition_test(new_cost - cost):
+            if transition and not self._transition_test(new_cost - cost):
                 break
             if on_line >= 0:
                 if valid is None:
@@ -774,6 +857,8 @@ class TRRTStar:
                 # (each step at most the remaining distance, at an angle to it), adding
                 # nodes and, as the direction turns, switch-overs.
                 self.stats["steered_arrived"] += 1
+                break
+            if arrive > 0.0 and float(self.distance(q, target)) <= arrive:
                 break
         return added
 
@@ -1082,6 +1167,9 @@ class TRRTStar:
         """:meth:`arrival` for one node's row, on Python floats (the same arithmetic and
         tie rules; for one row numpy's per-call cost is most of the time)."""
         m = cost.index(min(cost))
+        cap = self.s.switch_over_cap
+        if cap is not None and switches[m] >= cap:
+            rest = False  # a switch-over here would pass the hard cap
         switched = cost[m] + (self.s.switch_cost if rest else math.inf)
         keep = [c <= switched for c in cost]
         return (
